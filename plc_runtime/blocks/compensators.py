@@ -1,0 +1,385 @@
+"""Stiction compensators: between the PI output ``u_c`` and the (sticky) valve.
+
+Every compensator is built as ``Cls(dt, batch, **params)``; ``step(u_c, error)`` takes the
+controller output (%) and the loop error SP - PV (cm) and returns the valve command, clamped to
+0-100 %. ``reset(u0)`` starts it bumplessly at controller output ``u0``; ``steady_input(v)`` is the
+constant controller output that yields valve command ``v`` at steady state (identity except for the
+FIR compensators), used for bumpless hand-over when a compensator is switched in.
+Time parameters are in seconds and are rounded to whole scans (``dt``).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from .params import Array, BlockParamError, BlockParams, as_batch, batch_params
+from .stiction import sgn
+
+
+class Compensator:
+    """Base class: parameter handling, clamping, identity steady state."""
+
+    name: ClassVar[str]
+    Params: ClassVar[type[BlockParams]]
+
+    def __init__(self, dt: float, batch: int = 1, **params: object) -> None:
+        if not dt > 0:
+            raise BlockParamError(f"dt must be > 0 s, got {dt}")
+        self.dt = float(dt)
+        self.batch = batch
+        self.params, self.p = batch_params(self.Params, batch, params)
+        self._check()
+        self.reset(np.zeros(batch))
+
+    def _check(self) -> None:
+        """Cross-parameter checks that need dt; raise BlockParamError."""
+
+    def reset(self, u0: Array) -> None:
+        self._reset(as_batch(u0, self.batch, "u0"))
+
+    def step(self, u_c: Array, error: Array) -> Array:
+        u = as_batch(u_c, self.batch, "u_c")
+        e = as_batch(error, self.batch, "error")
+        return np.clip(self._step(u, e), 0.0, 100.0)
+
+    def steady_input(self, v: Array) -> Array:
+        return as_batch(v, self.batch, "v").copy()
+
+    def _reset(self, u0: Array) -> None:
+        pass
+
+    def _step(self, u: Array, e: Array) -> Array:
+        raise NotImplementedError
+
+
+class NoCompensatorParams(BlockParams):
+    pass
+
+
+class NoCompensator(Compensator):
+    """Pass-through: the valve gets the controller output."""
+
+    name = "none"
+    Params = NoCompensatorParams
+
+    def _step(self, u: Array, e: Array) -> Array:
+        return u
+
+
+class KnockerParams(BlockParams):
+    a: float = Field(..., ge=0.0, le=100.0, description="pulse amplitude, %")
+    tau_s: float = Field(..., gt=0.0, le=3600.0, description="pulse width, s")
+    period_s: float = Field(..., gt=0.0, le=3600.0, description="pulse period h_k, s")
+    eps: float = Field(0.0, ge=0.0, le=10.0, description="|u_c change| <= eps gives no pulse, %")
+
+
+class Knocker(Compensator):
+    """Hägglund (2002) knocker: ``u = u_c + a*sign(u_c(t) - u_c(t_p))`` for tau after each pulse
+    onset t_p, 0 for the rest of the period h_k.
+
+    Discrete form (stiction-algorithms.md 6): at the start of each period the direction is the sign
+    of the change of ``u_c`` since the start of the previous period ("the previous pulse"), so no
+    pulse is sent when the controller output has not changed. tau and h_k are rounded to whole
+    scans and must satisfy 1 <= tau < h_k. The pulses are an additive output term: they never feed
+    back into the controller's integrator.
+    """
+
+    name = "knocker"
+    Params = KnockerParams
+
+    def _check(self) -> None:
+        self.h_k = np.maximum(np.rint(self.p["period_s"] / self.dt), 1.0)
+        self.tau = np.maximum(np.rint(self.p["tau_s"] / self.dt), 1.0)
+        if np.any(self.tau >= self.h_k):
+            raise BlockParamError(
+                f"knocker: the pulse width tau_s must be shorter than period_s after rounding to "
+                f"scans of {self.dt} s (got tau={self.tau.tolist()} and h_k={self.h_k.tolist()} "
+                "samples)"
+            )
+
+    def _reset(self, u0: Array) -> None:
+        self.k = np.zeros(self.batch)
+        self.u_ref = u0.copy()
+        self.direction = np.zeros(self.batch)
+
+    def _step(self, u: Array, e: Array) -> Array:
+        new_period = self.k >= self.h_k
+        self.direction = np.where(new_period, sgn(u - self.u_ref, self.p["eps"]), self.direction)
+        self.u_ref = np.where(new_period, u, self.u_ref)
+        self.k = np.where(new_period, 0.0, self.k)
+        pulse = np.where(self.k < self.tau, self.p["a"] * self.direction, 0.0)
+        self.k = self.k + 1.0
+        return u + pulse
+
+
+class DitherParams(BlockParams):
+    amplitude: float = Field(..., ge=0.0, le=100.0, description="dither amplitude, %")
+    frequency_hz: float = Field(..., gt=0.0, le=100.0, description="dither frequency, Hz")
+    waveform: Literal["pulse", "sine", "triangle"] = Field(
+        "pulse", description="pulse (square, equal duty), sine or triangle"
+    )
+
+
+class Dither(Compensator):
+    """Zero-mean periodic dither added to the controller output (thesis section 4.2).
+
+    The phase advances by ``frequency_hz*dt`` per scan from 0 at reset; the pulse form is +A for
+    the first half of each period and -A for the second, so it has zero mean over every period
+    that spans a whole (even) number of scans.
+    """
+
+    name = "dither"
+    Params = DitherParams
+
+    def _check(self) -> None:
+        nyquist = 0.5 / self.dt
+        if np.any(self.p["frequency_hz"] > nyquist):
+            raise BlockParamError(f"dither: frequency_hz must not exceed {nyquist} Hz (Nyquist)")
+
+    def _reset(self, u0: Array) -> None:
+        self.k = np.zeros(self.batch)
+
+    def _step(self, u: Array, e: Array) -> Array:
+        phase = np.mod(self.k * self.p["frequency_hz"] * self.dt, 1.0)
+        self.k = self.k + 1.0
+        wf = self.params.waveform  # type: ignore[attr-defined]
+        if wf == "sine":
+            shape = np.sin(2.0 * np.pi * phase)
+        elif wf == "triangle":
+            shape = 1.0 - 4.0 * np.abs(np.mod(phase + 0.25, 1.0) - 0.5)
+        else:
+            shape = np.where(phase < 0.5, 1.0, -1.0)
+        return u + self.p["amplitude"] * shape
+
+
+class DirectionDetector:
+    """Direction of the controller output, robust to noise.
+
+    ``u`` is low-passed (first order, time constant ``filter_tau_s``; 0 = no filter). With
+    ``hysteresis`` h > 0 the direction latches: it becomes +1 once the filtered signal rises h above
+    its lowest value since the last reversal, -1 once it falls h below its highest, and otherwise
+    keeps its value (0 until the first such move). With h = 0 it is the raw ``sign(du_f)``, zero when
+    the signal is constant (the published laws).
+    """
+
+    def __init__(self, dt: float, filter_tau_s: Array, hysteresis: Array) -> None:
+        self.alpha = np.where(filter_tau_s > 0, 1.0 - np.exp(-dt / np.maximum(filter_tau_s, 1e-12)),
+                              1.0)
+        self.h = hysteresis
+        self.latched = hysteresis > 0
+
+    def reset(self, u0: Array) -> None:
+        self.u_f = u0.copy()
+        self.extreme = u0.copy()
+        self.direction = np.zeros_like(u0)
+
+    def update(self, u: Array) -> Array:
+        prev = self.u_f
+        self.u_f = prev + self.alpha * (u - prev)
+        raw = np.sign(self.u_f - prev)
+        d = self.direction
+        ext = np.where(d > 0, np.maximum(self.extreme, self.u_f),
+                       np.where(d < 0, np.minimum(self.extreme, self.u_f), self.extreme))
+        up = (d <= 0) & (self.u_f - ext > self.h)
+        down = (d >= 0) & (ext - self.u_f > self.h)
+        latched_d = np.where(up, 1.0, np.where(down, -1.0, d))
+        ext = np.where(up | down, self.u_f, ext)
+        self.extreme = ext
+        self.direction = np.where(self.latched, latched_d, raw)
+        return self.direction
+
+
+class _DirectionalParams(BlockParams):
+    filter_tau_s: float = Field(
+        2.0, ge=0.0, le=600.0, description="direction detector low-pass time constant, s (0: none)"
+    )
+    hysteresis: float = Field(
+        2.0, ge=0.0, le=50.0, description="direction detector hysteresis, % (0: raw sign of du)"
+    )
+
+
+class CRParams(_DirectionalParams):
+    a: float = Field(..., ge=0.0, le=100.0, description="reinforcement amplitude, %")
+
+
+class ConstantReinforcement(Compensator):
+    """Ivan & Lakshminarayanan (2009) constant reinforcement: ``u = u_c + a*dir(u_c)``.
+
+    Published law: dir = sign(u_c[k] - u_c[k-1]) (``filter_tau_s=0, hysteresis=0``), which chatters
+    at the Nyquist rate with any noise. Default: the noise-robust detector of
+    :class:`DirectionDetector` (2 s filter, 2 % hysteresis; the filtering the thesis calls for,
+    with constants that reproduce its Table 7.9 pattern per shared/rig-study.md).
+    """
+
+    name = "cr"
+    Params = CRParams
+
+    def _reset(self, u0: Array) -> None:
+        self.detector = DirectionDetector(self.dt, self.p["filter_tau_s"], self.p["hysteresis"])
+        self.detector.reset(u0)
+
+    def _step(self, u: Array, e: Array) -> Array:
+        return u + self.p["a"] * self.detector.update(u)
+
+
+class BacklashInverseParams(_DirectionalParams):
+    d_plus: float = Field(..., ge=0.0, le=100.0, description="right crossing d+, %")
+    d_minus: float | None = Field(
+        None, ge=-100.0, le=0.0, description="left crossing d-, % (default -d_plus, symmetric)"
+    )
+    slope: float = Field(1.0, gt=0.0, le=10.0, description="backlash slope m")
+    filter_tau_s: float = Field(
+        0.0, ge=0.0, le=600.0, description="direction detector low-pass time constant, s (0: none)"
+    )
+    hysteresis: float = Field(
+        0.5, ge=0.0, le=50.0, description="direction detector hysteresis, % (0: raw sign of du)"
+    )
+
+
+class BacklashInverse(Compensator):
+    """Approximate (backlash) inverse after Tao & Kokotović (1993), stiction-algorithms.md 8.
+
+    ``v = u_d/m + d+`` while the command rises, ``u_d/m + d-`` while it falls, ``v`` held while the
+    direction is undetermined. The direction comes from :class:`DirectionDetector` (default 0.5 %
+    hysteresis, no filter) since every sign flip would otherwise be a step of d+ - d-. The thesis
+    (Ch. 4) uses d± = ±S/2; its Ch. 7 rig uses d+ = fs (Table 7.6): both are just parameter values.
+    """
+
+    name = "backlash_inverse"
+    Params = BacklashInverseParams
+
+    def _check(self) -> None:
+        if self.params.d_minus is None:  # type: ignore[attr-defined]
+            self.d_minus = -self.p["d_plus"]
+        else:
+            self.d_minus = self.p["d_minus"]
+
+    def _reset(self, u0: Array) -> None:
+        self.detector = DirectionDetector(self.dt, self.p["filter_tau_s"], self.p["hysteresis"])
+        self.detector.reset(u0)
+        self.v = u0 / self.p["slope"]
+
+    def _step(self, u: Array, e: Array) -> Array:
+        d = self.detector.update(u)
+        base = u / self.p["slope"]
+        self.v = np.where(d > 0, base + self.p["d_plus"],
+                          np.where(d < 0, base + self.d_minus, self.v))
+        return self.v
+
+    def steady_input(self, v: Array) -> Array:
+        return as_batch(v, self.batch, "v") * self.p["slope"]
+
+
+class _FIRBase(Compensator):
+    """FIR on the controller output: ``v[k] = sum_i w_i u_c[k-i]`` (thesis eq. 4.6)."""
+
+    taps: int
+    w: Array  # shape (batch, taps)
+
+    def _reset(self, u0: Array) -> None:
+        self.x = np.repeat(u0[:, None], self.taps, axis=1)
+
+    def _shift(self, u: Array) -> None:
+        self.x = np.concatenate([u[:, None], self.x[:, :-1]], axis=1)
+
+    def steady_input(self, v: Array) -> Array:
+        gain = self.w.sum(axis=1)
+        v_a = as_batch(v, self.batch, "v")
+        return np.where(np.abs(gain) > 1e-6, v_a / np.where(gain == 0, 1.0, gain), v_a)
+
+
+class DEFIRParams(BlockParams):
+    weights: tuple[float, ...] = Field(
+        (1.0, 0.0, 0.0, 0.0), min_length=1, max_length=32,
+        description="FIR taps w1..wL applied to u_c[k], u_c[k-1], ... (tuned by DE)",
+    )
+
+    @model_validator(mode="after")
+    def _finite(self) -> DEFIRParams:
+        if not all(np.isfinite(self.weights)) or any(abs(w) > 100 for w in self.weights):
+            raise ValueError("weights must be finite and within [-100, 100]")
+        return self
+
+
+class DEFIR(_FIRBase):
+    """FIR compensator with fixed weights (the thesis' DE-FIR, section 4.6; Table 7.8).
+
+    The weights are tuned offline or online by differential evolution elsewhere; here they are
+    parameters. A batch may give one weight vector for all or an array of shape (batch, taps).
+    """
+
+    name = "de_fir"
+    Params = DEFIRParams
+
+    def __init__(self, dt: float, batch: int = 1, **params: object) -> None:
+        weights = params.get("weights", DEFIRParams().weights)
+        w = np.asarray(weights, dtype=np.float64)
+        if w.ndim == 2:
+            if w.shape[0] != batch:
+                raise BlockParamError(f"de_fir: weights of shape {w.shape} do not match batch {batch}")
+            for row in w:
+                batch_params(DEFIRParams, 1, {"weights": tuple(row.tolist())})
+            self.w = w.copy()
+            params = {**params, "weights": tuple(w[0].tolist())}
+        else:
+            self.w = np.repeat(np.atleast_1d(w)[None, :], batch, axis=0)
+            params = {**params, "weights": tuple(np.atleast_1d(w).tolist())}
+        self.taps = self.w.shape[1]
+        super().__init__(dt, batch, **params)
+
+    def _step(self, u: Array, e: Array) -> Array:
+        self._shift(u)
+        return np.sum(self.w * self.x, axis=1)
+
+
+class LMSFIRParams(BlockParams):
+    taps: int = Field(4, ge=1, le=32, description="number of FIR taps")
+    mu: float = Field(0.05, gt=0.0, lt=2.0, description="normalised LMS step size")
+    leakage: float = Field(1e-4, ge=0.0, lt=1.0, description="leak towards the initial weights")
+    w_max: float = Field(20.0, gt=0.0, le=100.0, description="weight bound |w_i| <= w_max")
+
+
+class LMSFIR(_FIRBase):
+    """Adaptive FIR compensator trained online by normalised, leaky LMS from the loop error.
+
+    Only SP - PV is measured (the stem position is not), so the loop error plays the part of the
+    LMS error signal (thesis section 4.5.3). Update law, after computing the output with the current
+    weights::
+
+        w <- w + mu * e[k] * x[k] / (delta + x[k]·x[k]) - leakage * (w - w0)
+        w <- clip(w, -w_max, w_max)
+
+    with x[k] = (u_c[k], ..., u_c[k-L+1]), w0 = (1, 0, ..., 0) (the pass-through it starts from),
+    delta = 1. The sign assumes a direct-acting loop (more valve opening raises the PV, as in the
+    tank); a positive error then raises the gain until the oscillation stops growing it. The thesis
+    used the plain LMS (eq. 4.10) with step 0.001 on raw percentages; normalisation makes mu
+    scale-free and stable for 0 < mu < 2, and leakage plus the bound keep the weights finite.
+    """
+
+    name = "lms_fir"
+    Params = LMSFIRParams
+
+    def __init__(self, dt: float, batch: int = 1, **params: object) -> None:
+        taps = params.get("taps", LMSFIRParams.model_fields["taps"].default)
+        self.taps = int(taps) if isinstance(taps, int | float) else 4
+        super().__init__(dt, batch, **params)
+
+    def _reset(self, u0: Array) -> None:
+        self.w0 = np.zeros((self.batch, self.taps))
+        self.w0[:, 0] = 1.0
+        self.w = self.w0.copy()
+        super()._reset(u0)
+
+    def _step(self, u: Array, e: Array) -> Array:
+        self._shift(u)
+        v = np.sum(self.w * self.x, axis=1)
+        norm = 1.0 + np.sum(self.x * self.x, axis=1)
+        mu = self.p["mu"][:, None]
+        leak = self.p["leakage"][:, None]
+        self.w = self.w + mu * (e / norm)[:, None] * self.x - leak * (self.w - self.w0)
+        wmax = self.p["w_max"][:, None]
+        self.w = np.clip(self.w, -wmax, wmax)
+        return v

@@ -1,0 +1,107 @@
+"""Physical valve model with Karnopp friction (stiction-algorithms.md section 5).
+
+``m x'' = Sa P - k x - Fi - Ff``; the actuator pressure P is mapped linearly from the command u %
+onto [P_min, P_max]. Friction: inside the stick zone |v| < DV the friction cancels the applied force
+up to Fs (and v is set to 0); outside it is Coulomb + Stribeck (exponent 2) + viscous. The ODE is
+sub-stepped inside one scan with semi-implicit Euler, the viscous term implicit, so the stiff
+Set B (Fv/m ~ 78 000 1/s) is stable at the default sub-step. DV is chosen from the velocity change
+one sub-step makes near v = 0, ``DV = dv_factor * (Fs + Fc)/m * dt_sub``, as the note advises.
+The stem position is reported in % of the stroke ``(Sa P_max - Fi)/k``; travel stops at 0 and
+100 % with v = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from .params import Array
+from .stiction import StictionModel, StictionParamsBase
+
+
+@dataclass(frozen=True)
+class KarnoppValve:
+    m: float  # kg
+    k: float  # N/m
+    Sa: float  # m^2
+    Fs: float  # N
+    Fc: float  # N
+    Fv: float  # N s/m
+    vs: float  # m/s
+    Fi: float  # N, spring preload / seat force
+    P_min: float  # Pa
+    P_max: float  # Pa
+
+
+#: Published parameter sets (stiction-algorithms.md table in section 5).
+KARNOPP_SETS: dict[str, KarnoppValve] = {
+    # Kayihan & Doyle (2000), the SI values used by Choudhury et al. (2005); 3-15 psi signal.
+    "kayihan_doyle_2000": KarnoppValve(
+        m=1.36, k=52538.0, Sa=0.0645, Fs=1708.0, Fc=1423.0, Fv=612.9, vs=2.54e-4,
+        Fi=0.0645 * 20684.0, P_min=20684.0, P_max=103421.0,
+    ),
+    # Marques (2020) code defaults, USP laboratory valve.
+    "marques_2020": KarnoppValve(
+        m=1.6, k=210490.0, Sa=0.0445, Fs=780.0, Fc=700.0, Fv=125000.0, vs=5e-4,
+        Fi=2550.0, P_min=41368.0, P_max=180000.0,
+    ),
+}
+
+
+class KarnoppParams(StictionParamsBase):
+    preset: Literal["kayihan_doyle_2000", "marques_2020"] = Field(
+        "kayihan_doyle_2000", description="published valve parameter set"
+    )
+    dt_s: float = Field(0.2, gt=0.0, le=10.0, description="scan period the model is stepped at, s")
+    substep_s: float = Field(2e-4, gt=0.0, le=1e-2, description="integration sub-step, s")
+    dv_factor: float = Field(2.0, ge=1.0, le=100.0, description="stick zone DV in sub-step units")
+
+
+class Karnopp(StictionModel):
+    """Physical valve with Karnopp stick-slip friction, sub-stepped within each scan."""
+
+    name = "karnopp"
+    Params = KarnoppParams
+    valve: ClassVar[dict[str, KarnoppValve]] = KARNOPP_SETS
+
+    def _stroke(self) -> float:
+        v = KARNOPP_SETS[self.params.preset]  # type: ignore[attr-defined]
+        return (v.Sa * v.P_max - v.Fi) / v.k
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.x = np.clip(y, 0.0, 100.0) / 100.0 * self._stroke()
+        self.v = np.zeros(self.batch)
+        self.y = self.x / self._stroke() * 100.0
+
+    def _step(self, u: Array) -> None:
+        prm = self.params
+        vp = KARNOPP_SETS[prm.preset]  # type: ignore[attr-defined]
+        n = max(1, round(prm.dt_s / prm.substep_s))  # type: ignore[attr-defined]
+        h = prm.dt_s / n  # type: ignore[attr-defined]
+        stroke = self._stroke()
+        dv = prm.dv_factor * (vp.Fs + vp.Fc) / vp.m * h  # type: ignore[attr-defined]
+        force = vp.Sa * (vp.P_min + u / 100.0 * (vp.P_max - vp.P_min))
+        x, v = self.x, self.v
+        for _ in range(n):
+            fe = force - vp.k * x - vp.Fi
+            stick = np.abs(v) < dv
+            breaks = np.abs(fe) > vp.Fs
+            sv = np.sign(v)
+            slip_f = sv * (vp.Fc + (vp.Fs - vp.Fc) * np.exp(-((v / vp.vs) ** 2)))
+            # stick zone: friction cancels fe up to Fs; beyond, net force fe - Fs*sign(fe)
+            a_stick = np.where(breaks, (fe - vp.Fs * np.sign(fe)) / vp.m, 0.0)
+            v_slip = (v + h * (fe - slip_f) / vp.m) / (1.0 + h * vp.Fv / vp.m)
+            v = np.where(stick, np.where(breaks, h * a_stick, 0.0), v_slip)
+            x = x + h * v
+            low = x <= 0.0
+            high = x >= stroke
+            x = np.clip(x, 0.0, stroke)
+            v = np.where((low & (v < 0)) | (high & (v > 0)), 0.0, v)
+        self.x, self.v = x, v
+        self.y = x / stroke * 100.0
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        pass  # the physics handles the travel limits

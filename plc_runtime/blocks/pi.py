@@ -1,0 +1,115 @@
+"""PI controller ``C(s) = Kc (1 + 1/(Ti s))`` in positional form, discretised at the scan period.
+
+``u = Kc (b*SP - PV) + I`` with ``I[k+1] = I[k] + Kc*dt/Ti * (SP - PV)`` (forward Euler on the
+error). Units: PV and SP in cm, Kc in % of output per cm, Ti in seconds, u in % (0-100).
+
+* Anti-windup by conditional integration: the integral does not move while the output is saturated
+  and the error pushes it further into saturation, so 100 s at a limit costs nothing on recovery.
+* ``hold()`` (bad input): the output stays at its last value and the integral is frozen; the next
+  good ``step`` resumes bumplessly (the integral is re-seeded so the output continues from there).
+* Manual mode: the output is the manual value; the integral tracks it, so manual -> auto is
+  bumpless; auto -> manual starts from the current output (``set_manual(None)``).
+* ``set_gains`` changes Kc/Ti bumplessly (integral re-seeded to keep the output).
+* ``sp_weight`` b (default 1: the thesis' error-feedback PI): with b < 1 a set-point step kicks the
+  output by only ``Kc*b*dSP``; b = 0 gives no proportional kick at all (I-on-error, P-on-PV).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from .params import Array, BlockParams, as_batch, batch_params
+
+
+class PIParams(BlockParams):
+    kc: float = Field(4.0, gt=0.0, le=1000.0, description="proportional gain, % per cm")
+    ti_s: float = Field(12.0, gt=0.0, le=1e5, description="integral time, s")
+    sp_weight: float = Field(1.0, ge=0.0, le=1.0, description="set-point weight b in the P term")
+    out_min: float = Field(0.0, ge=0.0, le=100.0, description="output low limit, %")
+    out_max: float = Field(100.0, ge=0.0, le=100.0, description="output high limit, %")
+
+    @model_validator(mode="after")
+    def _limits(self) -> PIParams:
+        if self.out_min >= self.out_max:
+            raise ValueError(f"out_min ({self.out_min}) must be below out_max ({self.out_max})")
+        return self
+
+
+class PIController:
+    """Batch PI controller; every method takes/returns arrays of shape (batch,)."""
+
+    def __init__(self, dt: float, batch: int = 1, **params: object) -> None:
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0 s, got {dt}")
+        self.dt = float(dt)
+        self.batch = batch
+        self.params, self.p = batch_params(PIParams, batch, params)
+        self.integral = np.zeros(batch)
+        self.output = np.zeros(batch)
+        self.manual = np.zeros(batch, dtype=bool)
+        self.manual_output = np.zeros(batch)
+        self._held = np.zeros(batch, dtype=bool)
+
+    def reset(self, u0: Array, sp: Array | float = 0.0, pv: Array | float = 0.0) -> None:
+        """Start bumplessly at output ``u0`` for the given set-point and process variable."""
+        u = self._clip(as_batch(u0, self.batch, "u0"))
+        self.output = u
+        self.integral = u - self._proportional(sp, pv)
+        self._held[:] = False
+
+    def _clip(self, u: Array) -> Array:
+        return np.clip(u, self.p["out_min"], self.p["out_max"])
+
+    def _proportional(self, sp: Array | float, pv: Array | float) -> Array:
+        sp_a = as_batch(sp, self.batch, "sp")
+        pv_a = as_batch(pv, self.batch, "pv")
+        return self.p["kc"] * (self.p["sp_weight"] * sp_a - pv_a)
+
+    def step(self, sp: Array | float, pv: Array | float) -> Array:
+        """One scan with a good measurement: returns the controller output in %."""
+        sp_a = as_batch(sp, self.batch, "sp")
+        pv_a = as_batch(pv, self.batch, "pv")
+        e = sp_a - pv_a
+        p_term = self.p["kc"] * (self.p["sp_weight"] * sp_a - pv_a)
+        # resume bumplessly after a hold, and track in manual
+        reseed = self._held | self.manual
+        integral = np.where(reseed, self.output - p_term, self.integral)
+        candidate = integral + self.p["kc"] * self.dt / self.p["ti_s"] * e
+        u_unsat = p_term + candidate
+        winds_up = ((u_unsat > self.p["out_max"]) & (e > 0)) | (
+            (u_unsat < self.p["out_min"]) & (e < 0)
+        )
+        integral = np.where(winds_up | reseed, integral, candidate)
+        u_auto = self._clip(p_term + integral)
+        u = np.where(self.manual, self.manual_output, u_auto)
+        self.integral = np.where(self.manual, u - p_term, integral)
+        self.output = u
+        self._held[:] = False
+        return u.copy()
+
+    def hold(self) -> Array:
+        """A scan with a bad measurement: output held, integral frozen (no wind-up)."""
+        self._held[:] = True
+        return self.output.copy()
+
+    def set_manual(self, output: Array | float | None) -> None:
+        """Switch to manual at ``output`` % (None: at the current output, bumpless)."""
+        value = self.output if output is None else as_batch(output, self.batch, "output")
+        self.manual_output = self._clip(value.copy())
+        self.manual[:] = True
+        self.output = self.manual_output.copy()
+
+    def set_auto(self) -> None:
+        """Back to automatic; the next step starts from the current output (bumpless)."""
+        if self.manual.any():
+            self._held = self._held | self.manual
+        self.manual[:] = False
+
+    def set_gains(self, **params: object) -> None:
+        """Change Kc, Ti, b or limits bumplessly; invalid values raise and change nothing."""
+        merged: dict[str, object] = {**self.p, **params}
+        new_params, new_p = batch_params(PIParams, self.batch, merged)
+        self.params, self.p = new_params, new_p
+        self._held[:] = True  # re-seed the integral from the current output on the next step
+        self.output = self._clip(self.output)

@@ -1,0 +1,315 @@
+"""Data-driven valve stiction models (input: valve command u in %, output: stem position y in %).
+
+All models follow ``shared/stiction-algorithms.md`` branch by branch and run at the scan rate
+(never sub-stepped: they are sample-rate dependent by construction). Conventions shared by all:
+
+* ``S`` (dead band + stick band) is on the input axis, ``J`` (slip jump) on the output axis, both in %
+  of valve span; the He-type models use ``fs = (S+J)/2`` and ``fd = (S-J)/2`` instead.
+* The input is clamped to 0-100 % before differencing (part of Kano's flowchart).
+* The internal position state is kept unclamped; only the reported position is clamped to 0-100 %.
+* ``eps`` (default 0, the papers compare exactly) treats |du| <= eps as "input constant".
+* ``saturate_to_bound`` (default True; ``shared/rig-study.md`` section 4j): when the clamped input sits
+  at 0 % (or 100 %), the stem is driven to that bound and comes to rest there, moving in that
+  direction; a later move away from the bound is a reversal (costs S). With False the published
+  recursion is applied unchanged and the valve may stay stuck off its seat with the input at 0 %.
+* ``reset(u0, y0=None)`` puts the valve at rest with the input at ``u0`` and the stem at ``y0``
+  (default ``u0``: bumpless, a loop at equilibrium stays there when stiction is injected).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from .params import Array, BlockParams, as_batch, batch_params
+
+Percent = Field(ge=0.0, le=100.0)
+
+
+def sgn(x: Array, eps: Array | float = 0.0) -> Array:
+    """Sign with a dead zone: 0 where |x| <= eps."""
+    return np.where(x > eps, 1.0, np.where(x < -eps, -1.0, 0.0))
+
+
+class StictionParamsBase(BlockParams):
+    eps: float = Field(0.0, ge=0.0, le=5.0, description="|du| <= eps counts as constant input, %")
+    saturate_to_bound: bool = Field(
+        True, description="input at 0/100 % drives the stem to that bound, at rest"
+    )
+
+
+class StictionModel:
+    """Base class: batch bookkeeping, input clamping, bound handling and the clamped output."""
+
+    name: ClassVar[str]
+    Params: ClassVar[type[StictionParamsBase]]
+
+    def __init__(self, batch: int, **params: object) -> None:
+        self.batch = batch
+        self.params, self.p = batch_params(self.Params, batch, params)
+        self.y = np.zeros(batch)
+        self.reset(np.full(batch, 0.0))
+
+    @property
+    def position(self) -> Array:
+        """Stem position in %, clamped to the valve's travel."""
+        return np.clip(self.y, 0.0, 100.0)
+
+    def reset(self, u0: Array, y0: Array | None = None) -> None:
+        u = np.clip(as_batch(u0, self.batch, "u0"), 0.0, 100.0)
+        y = u.copy() if y0 is None else as_batch(y0, self.batch, "y0").copy()
+        self._reset(u, y)
+
+    def step(self, u: Array) -> Array:
+        u = np.clip(as_batch(u, self.batch, "u"), 0.0, 100.0)
+        self._step(u)
+        if self.params.saturate_to_bound:
+            lo = u <= 0.0
+            hi = u >= 100.0
+            if lo.any() or hi.any():
+                self._rest_at_bound(lo, hi)
+        return self.position
+
+    def _reset(self, u: Array, y: Array) -> None:
+        raise NotImplementedError
+
+    def _step(self, u: Array) -> None:
+        raise NotImplementedError
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        raise NotImplementedError
+
+
+class NoStictionParams(StictionParamsBase):
+    pass
+
+
+class NoStiction(StictionModel):
+    """A healthy valve: the stem follows the (clamped) command."""
+
+    name = "none"
+    Params = NoStictionParams
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.y = y
+
+    def _step(self, u: Array) -> None:
+        self.y = u.copy()
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        pass
+
+
+class KanoParams(StictionParamsBase):
+    S: float = Field(..., ge=0.0, le=100.0, description="dead band + stick band, % of span")
+    J: float = Field(..., ge=0.0, le=100.0, description="slip jump, % of span")
+    d0: Literal[-1, 1] = Field(
+        -1, description="initial direction of motion (-1: the first opening move is a reversal)"
+    )
+
+
+class Kano(StictionModel):
+    """Kano et al. (2004) two-parameter model, published flowchart (stiction-algorithms.md 1).
+
+    ``d`` is the direction of motion (+1 opening). The stop test ``du*du_prev <= 0`` stops the valve
+    when the input is constant for one sample or reverses; break-away needs ``-d(u-u_s) > S`` on a
+    reversal and ``d(u-u_s) > J`` when continuing in the direction it moved before it stopped.
+    """
+
+    name = "kano"
+    Params = KanoParams
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.u_prev = u
+        self.du_prev = np.zeros(self.batch)
+        self.u_s = u.copy()
+        self.stuck = np.ones(self.batch, dtype=bool)
+        self.d = np.full(self.batch, float(self.params.d0))  # type: ignore[attr-defined]
+        self.y = y
+
+    def _step(self, u: Array) -> None:
+        S, J, eps = self.p["S"], self.p["J"], self.p["eps"]
+        du = u - self.u_prev
+        du_z = np.where(np.abs(du) <= eps, 0.0, du)
+        stops = ~self.stuck & (du_z * self.du_prev <= 0.0)
+        self.u_s = np.where(stops, self.u_prev, self.u_s)
+        stuck = self.stuck | stops
+        reversal = stuck & (-self.d * (u - self.u_s) > S)
+        self.d = np.where(reversal, -self.d, self.d)
+        resume = stuck & ~reversal & (self.d * (u - self.u_s) > J)
+        moving = ~stuck | reversal | resume
+        self.y = np.where(moving, u - self.d * (S - J) / 2.0, self.y)
+        self.stuck = ~moving
+        self.du_prev = du_z
+        self.u_prev = u
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        at = lo | hi
+        bound = np.where(lo, 0.0, 100.0)
+        self.y = np.where(at, bound, self.y)
+        self.u_s = np.where(at, bound, self.u_s)
+        self.d = np.where(lo, -1.0, np.where(hi, 1.0, self.d))
+        self.stuck = self.stuck | at
+        self.du_prev = np.where(at, 0.0, self.du_prev)
+
+
+class HeParams(StictionParamsBase):
+    fs: float = Field(..., ge=0.0, le=100.0, description="static friction band, % (=(S+J)/2)")
+    fd: float = Field(
+        ..., ge=-100.0, le=100.0, description="kinetic friction band, % (=(S-J)/2; < 0: overshoot)"
+    )
+    ur0: float = Field(0.0, ge=-100.0, le=100.0, description="initial residual force, %")
+
+    @model_validator(mode="after")
+    def _bands(self) -> HeParams:
+        if abs(self.fd) > self.fs:
+            raise ValueError(f"|fd| must not exceed fs (S = fs+fd and J = fs-fd must be >= 0), "
+                             f"got fs={self.fs}, fd={self.fd}")
+        if abs(self.ur0) > self.fs:
+            raise ValueError(f"|ur0| must not exceed fs, got ur0={self.ur0}")
+        return self
+
+
+class He(StictionModel):
+    """He, Wang, Pottmann & Qin (2007) model (stiction-algorithms.md 3).
+
+    A residual force ``u_r`` accumulates input changes while stuck; the valve slips when
+    ``|u_r + du| > fs`` and then lags the input by ``fd``. Slow ramps (du < J per sample) give the
+    published staircase of about-J jumps.
+    """
+
+    name = "he"
+    Params = HeParams
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.u_prev = u
+        self.u_r = self.p["ur0"].copy()
+        self.y = y
+
+    def _step(self, u: Array) -> None:
+        fs, fd = self.p["fs"], self.p["fd"]
+        cum = self.u_r + (u - self.u_prev)
+        slip = np.abs(cum) > fs
+        s = np.sign(cum)
+        self.y = np.where(slip, u - s * fd, self.y)
+        self.u_r = np.where(slip, s * fd, cum)
+        self.u_prev = u
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        fd = self.p["fd"]
+        self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
+        self.u_r = np.where(lo, -np.abs(fd), np.where(hi, np.abs(fd), self.u_r))
+
+
+class ChoudhuryParams(StictionParamsBase):
+    S: float = Field(..., ge=0.0, le=100.0, description="dead band + stick band, % of span")
+    J: float = Field(..., ge=0.0, le=100.0, description="slip jump, % of span")
+    original_2005: bool = Field(
+        False, description="2005 form: a restart after a pause costs S (revised 2008 form: J)"
+    )
+
+
+class Choudhury(StictionModel):
+    """Choudhury, Thornhill & Shah two-parameter model (stiction-algorithms.md 2).
+
+    Default: the revised form (Choudhury, Shah & Thornhill 2008), where a restart in the pre-stop
+    direction costs J and a reversal S, via the ``|x - y_prev| > (S+J)/2`` test; the stick point is
+    captured only when the valve was moving. ``original_2005=True`` gives the 2005 form the thesis
+    used, in which any restart needs the input to move S away from the stick point.
+    ``slip()`` with a zero slope holds instead (the documented guard).
+    """
+
+    name = "choudhury"
+    Params = ChoudhuryParams
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.x_prev = u
+        self.s_prev = np.zeros(self.batch)
+        self.stuck = np.ones(self.batch, dtype=bool)
+        self.x_ss = u.copy()
+        self.y = y
+
+    def _step(self, x: Array) -> None:
+        S, J, eps = self.p["S"], self.p["J"], self.p["eps"]
+        s = sgn(x - self.x_prev, eps)
+        big_move = np.abs(x - self.y) > (S + J) / 2.0
+        if self.params.original_2005:  # type: ignore[attr-defined]
+            sticks = ~self.stuck & ((s != self.s_prev) | (s == 0.0))
+            self.x_ss = np.where(sticks, self.x_prev, self.x_ss)
+            stuck = self.stuck | sticks
+            slip = ~stuck | (np.abs(x - self.x_ss) > S)
+        else:
+            same = s == self.s_prev
+            continues = np.sign(x - self.x_ss) * np.sign(self.x_ss - self.y) == 1.0
+            slip_same = ~self.stuck | np.where(continues, np.abs(x - self.x_ss) > J, big_move)
+            self.x_ss = np.where(~same & ~self.stuck, self.x_prev, self.x_ss)
+            slip_changed = (s != 0.0) & big_move
+            slip = np.where(same, slip_same, slip_changed)
+        slip = slip & (s != 0.0)
+        self.y = np.where(slip, x - s * (S - J) / 2.0, self.y)
+        self.stuck = ~slip
+        self.s_prev = s
+        self.x_prev = x
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        at = lo | hi
+        bound = np.where(lo, 0.0, 100.0)
+        self.y = np.where(at, bound, self.y)
+        self.x_ss = np.where(at, bound, self.x_ss)
+        self.stuck = self.stuck | at
+
+
+class TwoLayerParams(StictionParamsBase):
+    fs: float = Field(..., ge=0.0, le=100.0, description="static friction band, % (=(S+J)/2)")
+    fd: float = Field(
+        ..., ge=-100.0, le=100.0, description="kinetic friction band, % (=(S-J)/2; < 0: overshoot)"
+    )
+
+    @model_validator(mode="after")
+    def _bands(self) -> TwoLayerParams:
+        if abs(self.fd) > self.fs:
+            raise ValueError(f"|fd| must not exceed fs, got fs={self.fs}, fd={self.fd}")
+        return self
+
+
+class TwoLayer(StictionModel):
+    """He & Wang two-layer binary-tree model with the Li et al. (2014) revision (section 4).
+
+    Layer 1: was the valve stopped at k-1; layer 2: stick or slip now. A moving valve keeps slipping
+    for any increment in its direction of motion (no staircase on slow ramps); when the input stops
+    or reverses the valve sticks, unless the reversal overcomes fs in the same sample. The direction
+    of motion is stored explicitly, so negative fd (overshoot) works.
+    """
+
+    name = "two_layer"
+    Params = TwoLayerParams
+
+    def _reset(self, u: Array, y: Array) -> None:
+        self.u_prev = u
+        self.u_r = np.zeros(self.batch)
+        self.m = np.zeros(self.batch)
+        self.stopped = np.ones(self.batch, dtype=bool)
+        self.y = y
+
+    def _step(self, u: Array) -> None:
+        fs, fd, eps = self.p["fs"], self.p["fd"], self.p["eps"]
+        du = u - self.u_prev
+        keep_slip = ~self.stopped & (sgn(du, eps) == self.m)
+        cum = self.u_r + du
+        breaks = ~keep_slip & (np.abs(cum) > fs)
+        self.m = np.where(breaks, np.sign(cum), self.m)
+        moving = keep_slip | breaks
+        self.y = np.where(moving, u - self.m * fd, self.y)
+        self.u_r = np.where(moving, self.m * fd, cum)
+        self.stopped = ~moving
+        self.u_prev = u
+
+    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        fd = np.abs(self.p["fd"])
+        at = lo | hi
+        self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
+        self.u_r = np.where(lo, -fd, np.where(hi, fd, self.u_r))
+        self.m = np.where(lo, -1.0, np.where(hi, 1.0, self.m))
+        self.stopped = self.stopped | at

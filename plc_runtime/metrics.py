@@ -1,0 +1,131 @@
+"""Loop-performance metrics over a window of samples (thesis section 7.2.8, Table 7.9).
+
+All functions take arrays whose last axis is time (shape ``(n,)`` or ``(batch, n)``) and reduce it.
+
+* ``ise``: mean square error, the thesis' eq. 5.6 normalised by the window length
+  (``1/(T2-T1) * integral e^2 dt``), so it does not depend on Ts.
+* ``iae``: mean absolute error (same normalisation).
+* ``variance``: variance of the error (population variance, ddof = 0).
+* ``max_abs_error``: max |e|.
+* ``energy``: sum of u^2 of the valve command as sent (after the compensator), thesis 7.2.8.
+* ``stem_movements``: number of direction reversals of the stem position, where a reversal counts
+  only once the stem has moved at least ``threshold`` % back from its last extreme (moves smaller
+  than the threshold are ignored; rig-study section 3 uses 0.5 %).
+* ``stem_travel``: total stem travel sum |dx|, %.
+
+Percentages as in Table 7.9: ISE%, Var%, max_e% are reductions relative to the uncompensated
+stiction run, ``100*(1 - X/X_stiction)``; E% is the extra energy relative to the no-stiction run,
+``100*(E/E_nostiction - 1)``.
+"""
+
+from __future__ import annotations
+
+from typing import TypedDict
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+DEFAULT_STEM_THRESHOLD = 0.5
+
+
+def _a(x: ArrayLike) -> Array:
+    return np.asarray(x, dtype=np.float64)
+
+
+def ise(error: ArrayLike) -> Array:
+    return np.mean(_a(error) ** 2, axis=-1)
+
+
+def iae(error: ArrayLike) -> Array:
+    return np.mean(np.abs(_a(error)), axis=-1)
+
+
+def variance(error: ArrayLike) -> Array:
+    return np.var(_a(error), axis=-1)
+
+
+def max_abs_error(error: ArrayLike) -> Array:
+    return np.max(np.abs(_a(error)), axis=-1)
+
+
+def energy(command: ArrayLike) -> Array:
+    return np.sum(_a(command) ** 2, axis=-1)
+
+
+def stem_travel(position: ArrayLike) -> Array:
+    return np.sum(np.abs(np.diff(_a(position), axis=-1)), axis=-1)
+
+
+def stem_movements(position: ArrayLike, threshold: float = DEFAULT_STEM_THRESHOLD) -> Array:
+    """Direction reversals of the stem, ignoring moves below ``threshold`` % (hysteresis count)."""
+    x = np.atleast_2d(_a(position))
+    n_batch, n = x.shape
+    ext = x[:, 0].copy()
+    direction = np.zeros(n_batch)
+    count = np.zeros(n_batch)
+    for k in range(1, n):
+        xk = x[:, k]
+        ext = np.where(direction > 0, np.maximum(ext, xk),
+                       np.where(direction < 0, np.minimum(ext, xk), ext))
+        up = (direction <= 0) & (xk - ext >= threshold)
+        down = (direction >= 0) & (ext - xk >= threshold)
+        flips = (up | down) & (direction != 0)
+        count += flips
+        direction = np.where(up, 1.0, np.where(down, -1.0, direction))
+        ext = np.where(up | down, xk, ext)
+    result: Array = count.reshape(np.shape(position)[:-1]) if np.ndim(position) > 1 else count[0]
+    return result
+
+
+class WindowMetrics(TypedDict):
+    ise: float
+    iae: float
+    var: float
+    max_e: float
+    energy: float
+    stem_movements: float
+    stem_travel: float
+
+
+def window_metrics(
+    error: ArrayLike, command: ArrayLike, position: ArrayLike,
+    threshold: float = DEFAULT_STEM_THRESHOLD,
+) -> dict[str, Array]:
+    """All raw metrics of one window (batch-aware)."""
+    return {
+        "ise": ise(error),
+        "iae": iae(error),
+        "var": variance(error),
+        "max_e": max_abs_error(error),
+        "energy": energy(command),
+        "stem_movements": stem_movements(position, threshold),
+        "stem_travel": stem_travel(position),
+    }
+
+
+def reduction_pct(value: ArrayLike, reference: ArrayLike) -> Array:
+    """100*(1 - value/reference): positive when ``value`` is smaller (better)."""
+    ref = _a(reference)
+    return 100.0 * (1.0 - _a(value) / np.where(ref == 0, np.nan, ref))
+
+
+def extra_pct(value: ArrayLike, reference: ArrayLike) -> Array:
+    """100*(value/reference - 1): the extra energy E% of Table 7.9."""
+    ref = _a(reference)
+    return 100.0 * (_a(value) / np.where(ref == 0, np.nan, ref) - 1.0)
+
+
+def thesis_percentages(
+    comp: dict[str, Array], stiction: dict[str, Array], healthy: dict[str, Array]
+) -> dict[str, Array]:
+    """Table 7.9 columns: ISE%, max_e%, Var% against the uncompensated stiction run; E% against
+    the no-stiction run; SA = stem movements (absolute count)."""
+    return {
+        "ISE%": reduction_pct(comp["ise"], stiction["ise"]),
+        "max_e%": reduction_pct(comp["max_e"], stiction["max_e"]),
+        "Var%": reduction_pct(comp["var"], stiction["var"]),
+        "E%": extra_pct(comp["energy"], healthy["energy"]),
+        "SA": _a(comp["stem_movements"]),
+    }
