@@ -10,7 +10,7 @@ the linearisation at the operating level h0::
 so the defaults K = 8.9 cm/%, tau = 319.8 s, h0 = 15 cm, Hd = 85 cm give u0 = 22.47 %. The
 integrating option keeps the outflow at its operating value: ``dh/dt = a (MV - u0)``, the same
 slope K/tau. The level is clamped to [0, h_max]: an empty tank cannot drain further, a full one
-overflows. The ODE is integrated with RK4 at ``substeps`` per scan (default 2; tau/dt ~ 1600 makes
+overflows. The ODE is integrated with RK4 at ``substeps`` per scan (default 1; tau/dt ~ 1600 makes
 that accurate to ~1e-12 cm per step).
 
 The healthy valve follows its command with a first-order lag ``valve_lag_s`` (exact discretisation;
@@ -43,7 +43,7 @@ class TankParams(BaseModel):
     h_max_cm: float = Field(30.0, gt=0.0, le=200.0, description="overflow level")
     integrating: bool = Field(False, description="constant outflow (integrating tank)")
     valve_lag_s: float = Field(0.5, ge=0.0, le=60.0, description="healthy valve first-order lag")
-    substeps: int = Field(2, ge=1, le=1000, description="RK4 sub-steps per scan")
+    substeps: int = Field(1, ge=1, le=1000, description="RK4 sub-steps per scan")
 
     @model_validator(mode="after")
     def _operating_point(self) -> TankParams:

@@ -231,20 +231,15 @@ class BacklashInverseParams(_DirectionalParams):
         None, ge=-100.0, le=0.0, description="left crossing d-, % (default -d_plus, symmetric)"
     )
     slope: float = Field(1.0, gt=0.0, le=10.0, description="backlash slope m")
-    filter_tau_s: float = Field(
-        0.0, ge=0.0, le=600.0, description="direction detector low-pass time constant, s (0: none)"
-    )
-    hysteresis: float = Field(
-        0.5, ge=0.0, le=50.0, description="direction detector hysteresis, % (0: raw sign of du)"
-    )
 
 
 class BacklashInverse(Compensator):
     """Approximate (backlash) inverse after Tao & Kokotović (1993), stiction-algorithms.md 8.
 
     ``v = u_d/m + d+`` while the command rises, ``u_d/m + d-`` while it falls, ``v`` held while the
-    direction is undetermined. The direction comes from :class:`DirectionDetector` (default 0.5 %
-    hysteresis, no filter) since every sign flip would otherwise be a step of d+ - d-. The thesis
+    direction is undetermined. The direction comes from :class:`DirectionDetector` (default, as for
+    CR, a 2 s filter and 2 % hysteresis) since every sign flip would otherwise be a step of
+    d+ - d- (with 0.5 % and no filter it strokes the valve every few scans at 0.04 cm PV noise). The thesis
     (Ch. 4) uses d± = ±S/2; its Ch. 7 rig uses d+ = fs (Table 7.6): both are just parameter values.
     """
 
@@ -338,25 +333,34 @@ class DEFIR(_FIRBase):
 class LMSFIRParams(BlockParams):
     taps: int = Field(4, ge=1, le=32, description="number of FIR taps")
     mu: float = Field(0.05, gt=0.0, lt=2.0, description="normalised LMS step size")
-    leakage: float = Field(1e-4, ge=0.0, lt=1.0, description="leak towards the initial weights")
-    w_max: float = Field(20.0, gt=0.0, le=100.0, description="weight bound |w_i| <= w_max")
+    leakage: float = Field(1e-3, ge=0.0, lt=1.0, description="leak towards the initial weights")
+    w_max: float = Field(10.0, gt=0.0, le=100.0, description="weight bound |w_i| <= w_max")
+    mean_tau_s: float = Field(
+        100.0, ge=0.0, le=1e5,
+        description="time constant of the operating-point estimate, s (0: raw thesis form)",
+    )
 
 
 class LMSFIR(_FIRBase):
     """Adaptive FIR compensator trained online by normalised, leaky LMS from the loop error.
 
     Only SP - PV is measured (the stem position is not), so the loop error plays the part of the
-    LMS error signal (thesis section 4.5.3). Update law, after computing the output with the current
-    weights::
+    LMS error signal (thesis section 4.5.3). The filter acts on the deviation of the controller
+    output from its operating point ``m`` (a first-order mean with time constant ``mean_tau_s``)::
 
-        w <- w + mu * e[k] * x[k] / (delta + x[k]·x[k]) - leakage * (w - w0)
-        w <- clip(w, -w_max, w_max)
+        x[k] = (u_c[k] - m[k], ..., u_c[k-L+1] - m[k])
+        v[k] = m[k] + w·x[k]
+        w <- w + mu * e[k] * x[k] / (1 + x[k]·x[k]) - leakage * (w - w0)
+        w <- clip(w, -w_max, w_max),    w0 = (1, 0, ..., 0)
 
-    with x[k] = (u_c[k], ..., u_c[k-L+1]), w0 = (1, 0, ..., 0) (the pass-through it starts from),
-    delta = 1. The sign assumes a direct-acting loop (more valve opening raises the PV, as in the
-    tank); a positive error then raises the gain until the oscillation stops growing it. The thesis
-    used the plain LMS (eq. 4.10) with step 0.001 on raw percentages; normalisation makes mu
-    scale-free and stable for 0 < mu < 2, and leakage plus the bound keep the weights finite.
+    so the DC path stays at unity and the weights shape only the oscillating part. The sign
+    assumes a direct-acting loop (opening the valve raises the PV): while a limit cycle lasts, e
+    and the deviation of u_c are positively correlated (the P term), so the dynamic gain rises
+    until the cycle is too small to raise it further against the leakage.
+
+    ``mean_tau_s=0`` gives the thesis' form (Widrow's adaptive linear combiner on the raw output,
+    eq. 4.6-4.10, here normalised): it also adapts the DC gain, which with an integrating PI in
+    the loop drifts and biases the PV, as the thesis reports for its LMS-FIR (section 7.2.6).
     """
 
     name = "lms_fir"
@@ -371,15 +375,26 @@ class LMSFIR(_FIRBase):
         self.w0 = np.zeros((self.batch, self.taps))
         self.w0[:, 0] = 1.0
         self.w = self.w0.copy()
+        tau = self.p["mean_tau_s"]
+        self.centred = tau > 0
+        self.alpha = np.where(self.centred, 1.0 - np.exp(-self.dt / np.maximum(tau, 1e-12)), 0.0)
+        self.mean = np.where(self.centred, u0, 0.0)
         super()._reset(u0)
 
     def _step(self, u: Array, e: Array) -> Array:
         self._shift(u)
-        v = np.sum(self.w * self.x, axis=1)
-        norm = 1.0 + np.sum(self.x * self.x, axis=1)
+        self.mean = np.where(self.centred, self.mean + self.alpha * (u - self.mean), 0.0)
+        x = self.x - self.mean[:, None]
+        v = self.mean + np.sum(self.w * x, axis=1)
+        norm = 1.0 + np.sum(x * x, axis=1)
         mu = self.p["mu"][:, None]
         leak = self.p["leakage"][:, None]
-        self.w = self.w + mu * (e / norm)[:, None] * self.x - leak * (self.w - self.w0)
+        self.w = self.w + mu * (e / norm)[:, None] * x - leak * (self.w - self.w0)
         wmax = self.p["w_max"][:, None]
         self.w = np.clip(self.w, -wmax, wmax)
         return v
+
+    def steady_input(self, v: Array) -> Array:
+        v_a = as_batch(v, self.batch, "v")
+        raw = super().steady_input(v_a)
+        return np.where(self.p["mean_tau_s"] > 0, v_a, raw)

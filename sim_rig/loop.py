@@ -1,0 +1,172 @@
+"""The offline closed loop: transmitter -> calibration -> PI -> compensator -> stiction -> plant.
+
+A :class:`ClosedLoop` is a batch of N independent loops advanced together, deterministic for a
+seed. It uses the runtime's :class:`~plc_runtime.chain.ControlChain` (no second implementation of
+any block) and the rig's plant model (the same one the Modbus slave serves).
+
+``branch(idx)`` copies the whole state (plant, transmitter, chain) so a loop settled once can be
+continued as many candidates (``idx`` selects, per new element, the settled element to copy). The
+copies share the noise stream of their source element (common random numbers).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.transmitter import LevelCalibration
+from plc_runtime.blocks import PIController, make_compensator, make_stiction
+from plc_runtime.blocks.params import Array
+from plc_runtime.blocks.replicate import take
+from plc_runtime.chain import ControlChain
+
+from .plant import LevelTransmitter, TankParams, TankPlant, TransmitterParams
+
+DEFAULT_DT = 0.2
+
+
+@dataclass
+class Traces:
+    """Recorded signals, each of shape (batch, n): one row per loop, one column per scan."""
+
+    dt: float
+    sp: Array  # set-point, cm
+    pv: Array  # measured level (after calibration), cm
+    op: Array  # PI output u_c, %
+    command: Array  # compensated valve command, %
+    stem: Array  # soft-stiction stem position = E/P command, %
+    valve: Array  # healthy valve position (after its lag), %
+    level: Array  # true level, cm
+
+    @property
+    def error(self) -> Array:
+        return self.sp - self.pv
+
+    @property
+    def n(self) -> int:
+        return int(self.sp.shape[1])
+
+    @property
+    def time_s(self) -> Array:
+        return np.arange(self.n) * self.dt
+
+    def last(self, n: int) -> Traces:
+        return Traces(self.dt, *(getattr(self, f)[:, -n:] for f in _TRACE_FIELDS))
+
+    def select(self, rows: NDArray[np.intp] | list[int]) -> Traces:
+        return Traces(self.dt, *(getattr(self, f)[rows] for f in _TRACE_FIELDS))
+
+    @staticmethod
+    def concat(parts: list[Traces]) -> Traces:
+        return Traces(parts[0].dt, *(np.concatenate([getattr(p, f) for p in parts], axis=1)
+                                     for f in _TRACE_FIELDS))
+
+
+_TRACE_FIELDS = ("sp", "pv", "op", "command", "stem", "valve", "level")
+
+
+@dataclass
+class LoopSpec:
+    """Everything that defines a batch of loops, apart from the state."""
+
+    dt: float = DEFAULT_DT
+    tank: TankParams = field(default_factory=TankParams)
+    transmitter: TransmitterParams = field(default_factory=TransmitterParams)
+    calibration: LevelCalibration = field(default_factory=LevelCalibration)
+    pi: dict[str, Any] = field(default_factory=lambda: {"kc": 4.0, "ti_s": 12.0})
+
+
+class ClosedLoop:
+    def __init__(
+        self,
+        batch: int = 1,
+        spec: LoopSpec | None = None,
+        stiction: tuple[str, dict[str, Any]] = ("none", {}),
+        compensator: tuple[str, dict[str, Any]] = ("none", {}),
+        seed: int = 0,
+        start_level_cm: float | Array | None = None,
+    ) -> None:
+        self.spec = spec or LoopSpec()
+        self.batch = batch
+        s = self.spec
+        self.plant = TankPlant(s.dt, batch, s.tank)
+        h_start = s.tank.h0_cm if start_level_cm is None else start_level_cm
+        self.plant.reset(h_start, self.equilibrium_valve(h_start))
+        self.transmitter = LevelTransmitter(batch, s.transmitter, s.calibration, seed)
+        self.chain = ControlChain(
+            s.dt, batch,
+            pi=PIController(s.dt, batch, **s.pi),
+            compensator=make_compensator(compensator[0], s.dt, batch, **compensator[1]),
+            stiction=make_stiction(stiction[0], batch, **stiction[1]),
+        )
+        u0 = self.plant.valve.copy()
+        self.chain.reset(u0, s.tank.h0_cm, self.plant.level)
+        self.sp = np.full(batch, s.tank.h0_cm)
+        self.steps = 0
+
+    def equilibrium_valve(self, level_cm: float | Array) -> Array:
+        """Valve opening that holds ``level_cm`` steady (self-regulating tank)."""
+        t = self.spec.tank
+        h = np.broadcast_to(np.asarray(level_cm, float), (self.batch,))
+        if t.integrating:
+            return np.full(self.batch, t.u0_pct)
+        return np.asarray(t.outflow_coeff * np.sqrt(h + t.head_offset_cm) / t.inflow_per_pct)
+
+    def run(self, n: int, sp: float | Array | None = None, record: bool = True) -> Traces | None:
+        """Advance ``n`` scans at set-point ``sp`` (cm; scalar, (batch,) or (batch, n) profile)."""
+        profile: Array | None = None
+        if sp is not None:
+            sp_a = np.asarray(sp, float)
+            if sp_a.ndim == 2:
+                profile = np.broadcast_to(sp_a, (self.batch, n))
+            else:
+                self.sp = np.broadcast_to(sp_a, (self.batch,)).copy()
+        rec = {f: np.empty((self.batch, n)) for f in _TRACE_FIELDS} if record else None
+        cal = self.spec.calibration
+        chain, plant, tx = self.chain, self.plant, self.transmitter
+        for k in range(n):
+            if profile is not None:
+                self.sp = profile[:, k]
+            pv = cal.level_cm(tx.current_ma(plant.level))
+            r = chain.scan(self.sp, pv)
+            level = plant.step(r.stem)
+            if rec is not None:
+                rec["sp"][:, k] = self.sp
+                rec["pv"][:, k] = pv
+                rec["op"][:, k] = r.op
+                rec["command"][:, k] = r.command
+                rec["stem"][:, k] = r.stem
+                rec["valve"][:, k] = plant.valve
+                rec["level"][:, k] = level
+        self.steps += n
+        if rec is None:
+            return None
+        return Traces(self.spec.dt, **rec)
+
+    def branch(self, idx: NDArray[np.intp] | list[int]) -> ClosedLoop:
+        """A new batch whose element j continues from element ``idx[j]`` of this one."""
+        index = np.asarray(idx, dtype=np.intp)
+        new = copy.copy(self)
+        new.batch = int(index.size)
+        new.plant = take(self.plant, index)
+        new.chain = take(self.chain, index)
+        new.chain.pi = take(self.chain.pi, index)
+        new.chain.compensator = take(self.chain.compensator, index)
+        new.chain.stiction = take(self.chain.stiction, index)
+        tx = copy.copy(self.transmitter)
+        tx.rng = copy.deepcopy(self.transmitter.rng)
+        tx.groups = self.transmitter.groups[index]
+        tx.batch = new.batch
+        new.transmitter = tx
+        new.sp = self.sp[index].copy()
+        return new
+
+    def set_compensator(self, name: str, **params: Any) -> None:
+        self.chain.set_compensator(name, **params)
+
+    def set_stiction(self, name: str, **params: Any) -> None:
+        self.chain.set_stiction(name, **params)

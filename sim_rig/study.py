@@ -1,0 +1,274 @@
+"""The offline stiction study: settle, branch, compensate, measure (thesis Tables 7.9/7.10).
+
+Protocol (shared/rig-study.md): every loop starts at rest at 12 cm with the set-point at 15 cm,
+runs uncompensated for ``settle_s`` (default 3000 s) so the stiction limit cycle settles, and is
+then branched: the uncompensated reference and every compensator continue from the *same* state
+with the same noise (common random numbers) for ``run_s`` (default 500 s); the metrics are taken
+over the last ``window`` samples (default 1000 = 200 s at Ts = 0.2 s). The no-stiction loop, run
+the same way, gives the energy reference of E%.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import differential_evolution
+from scipy.stats import qmc
+
+from plc_runtime import metrics as M
+from plc_runtime.blocks import COMPENSATORS, make_compensator
+from plc_runtime.blocks.params import Array
+
+from .loop import ClosedLoop, LoopSpec, Traces
+from .scenarios import Scenario, tuning_ranges
+
+START_LEVEL_CM = 12.0
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    settle_s: float = 3000.0
+    run_s: float = 500.0
+    window: int = 1000
+    seed: int = 1
+    stem_threshold: float = M.DEFAULT_STEM_THRESHOLD
+    spec: LoopSpec = field(default_factory=LoopSpec)
+
+    @property
+    def settle_steps(self) -> int:
+        return round(self.settle_s / self.spec.dt)
+
+    @property
+    def run_steps(self) -> int:
+        steps = round(self.run_s / self.spec.dt)
+        if steps < self.window:
+            raise ValueError(f"run_s = {self.run_s} s is shorter than the {self.window}-sample window")
+        return steps
+
+
+def settled_loop(
+    scenarios: list[Scenario], settings: StudySettings, record: bool = False
+) -> tuple[ClosedLoop, Traces | None]:
+    """A batch of uncompensated loops (one per scenario, all of one stiction model), settled."""
+    models = {s.model for s in scenarios}
+    if len(models) != 1:
+        raise ValueError("scenarios settled together must share one stiction model")
+    model = models.pop()
+    keys = scenarios[0].params.keys()
+    params = {k: np.array([s.params[k] for s in scenarios]) for k in keys}
+    loop = ClosedLoop(
+        len(scenarios), settings.spec, stiction=(model, params), seed=settings.seed,
+        start_level_cm=START_LEVEL_CM,
+    )
+    traces = loop.run(settings.settle_steps, sp=settings.spec.tank.h0_cm, record=record)
+    return loop, traces
+
+
+def healthy_loop(settings: StudySettings, record: bool = False) -> tuple[ClosedLoop, Traces | None]:
+    loop = ClosedLoop(1, settings.spec, seed=settings.seed, start_level_cm=START_LEVEL_CM)
+    traces = loop.run(settings.settle_steps, sp=settings.spec.tank.h0_cm, record=record)
+    return loop, traces
+
+
+def run_branch(
+    settled: ClosedLoop,
+    idx: NDArray[np.intp] | list[int],
+    compensator: str,
+    params: dict[str, Any],
+    settings: StudySettings,
+    sp: float | Array | None = None,
+) -> Traces:
+    """Continue settled elements ``idx`` with a compensator (params may be batch arrays)."""
+    loop = settled.branch(idx)
+    if compensator != "none":
+        loop.chain.install_compensator(
+            make_compensator(compensator, settings.spec.dt, loop.batch, **params)
+        )
+    traces = loop.run(settings.run_steps, sp=sp)
+    assert traces is not None
+    return traces
+
+
+def window_metrics(traces: Traces, settings: StudySettings) -> dict[str, Array]:
+    w = traces.last(settings.window)
+    return M.window_metrics(w.error, w.command, w.stem, settings.stem_threshold)
+
+
+@dataclass
+class StudyResult:
+    scenario: str
+    compensator: str
+    params: dict[str, Any]
+    metrics: dict[str, float]  # raw window metrics of the compensated run
+    reference: dict[str, float]  # raw window metrics of the uncompensated run
+    healthy: dict[str, float]  # raw window metrics of the no-stiction run
+    percentages: dict[str, float]  # Table 7.9 columns
+    traces: Traces | None = None  # settle + compensated run, for plotting
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "compensator": self.compensator,
+            "params": self.params,
+            "window_samples": None,
+            "metrics": self.metrics,
+            "uncompensated": self.reference,
+            "no_stiction": self.healthy,
+            "table_7_9": self.percentages,
+        }
+
+
+def _row(m: dict[str, Array], i: int) -> dict[str, float]:
+    return {k: float(np.asarray(v).reshape(-1)[i]) for k, v in m.items()}
+
+
+def compare(
+    scenarios: list[Scenario],
+    compensators: list[tuple[str, list[dict[str, Any]]]],
+    settings: StudySettings,
+    keep_traces: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[StudyResult]:
+    """Every compensator (with per-scenario params) against the uncompensated reference, for a
+    list of scenarios of one stiction model."""
+    loop, settle_tr = settled_loop(scenarios, settings, record=keep_traces)
+    n = len(scenarios)
+    healthy, _ = healthy_loop(settings)
+    healthy_m = window_metrics(run_branch(healthy, [0], "none", {}, settings), settings)
+    ref_tr = run_branch(loop, np.arange(n), "none", {}, settings)
+    ref_m = window_metrics(ref_tr, settings)
+    results = []
+    total = len(compensators)
+    for j, (name, per_scenario) in enumerate(compensators):
+        if name == "none":
+            tr, m = ref_tr, ref_m
+        else:
+            batch_params = _stack_params(per_scenario)
+            tr = run_branch(loop, np.arange(n), name, batch_params, settings)
+            m = window_metrics(tr, settings)
+        pct = M.thesis_percentages(m, ref_m, healthy_m)
+        for i, sc in enumerate(scenarios):
+            full = None
+            if keep_traces and settle_tr is not None:
+                full = Traces.concat([settle_tr.select([i]), tr.select([i])])
+            results.append(StudyResult(
+                sc.name, name, per_scenario[i] if name != "none" else {}, _row(m, i),
+                _row(ref_m, i), _row(healthy_m, 0), _row(pct, i), full,
+            ))
+        if progress:
+            progress(j + 1, total)
+    return results
+
+
+def _stack_params(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-scenario parameter dicts -> one batch dict (arrays where values differ)."""
+    keys = set().union(*per_scenario) if per_scenario else set()
+    out: dict[str, Any] = {}
+    for k in keys:
+        values = [p[k] for p in per_scenario]
+        if k == "weights":
+            out[k] = np.array(values, dtype=float)
+        elif all(v == values[0] for v in values):
+            out[k] = values[0]
+        else:
+            out[k] = np.array(values, dtype=float)
+    return out
+
+
+# ---------------------------------------------------------------- differential-evolution tuning
+
+
+@dataclass
+class TuningResult:
+    scenario: str
+    compensator: str
+    params: dict[str, Any]
+    score: float  # ISE of the best candidate over the window
+    history: list[float]  # best score after the initial population and each generation
+    evaluations: int
+
+
+def _decode(compensator: str, x: NDArray[np.float64]) -> dict[str, Any]:
+    """DE vector(s) (n_params, S) -> batch parameters."""
+    if compensator == "knocker":
+        a, period, frac = x
+        return {"a": a, "period_s": period, "tau_s": frac * period}
+    if compensator == "dither":
+        return {"amplitude": x[0], "frequency_hz": x[1]}
+    if compensator == "cr":
+        return {"a": x[0]}
+    if compensator == "backlash_inverse":
+        return {"d_plus": x[0]}
+    if compensator == "de_fir":
+        return {"weights": x.T.copy()}
+    raise ValueError(f"compensator {compensator!r} is not tunable by DE")
+
+
+def _bounds(compensator: str, fir_bound: float | None) -> list[tuple[float, float]]:
+    r = tuning_ranges(compensator)
+    if compensator == "knocker":
+        return [tuple(r["a"]), tuple(r["period_s"]), tuple(r["tau_fraction"])]  # type: ignore[list-item]
+    if compensator == "de_fir":
+        lo, hi = r["weights"]
+        if fir_bound is not None:
+            lo, hi = -fir_bound, fir_bound
+        return [(lo, hi)] * int(r["taps"])
+    return [tuple(v) for v in r.values()]  # type: ignore[misc]
+
+
+def tune(
+    scenario: Scenario,
+    compensator: str,
+    settings: StudySettings,
+    population: int = 20,
+    generations: int = 10,
+    mutation: float = 0.5,
+    crossover: float = 0.5,
+    fir_bound: float | None = None,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> TuningResult:
+    """Tune a compensator's parameters by DE (scipy), each generation one batch simulation.
+
+    Thesis settings by default (section 5.3.2: population 20, 10 generations, F = CR = 0.5); the
+    objective is the ISE of SP - PV over the window, every candidate branched from the same
+    settled loop with the same noise.
+    """
+    if compensator not in COMPENSATORS:
+        raise ValueError(f"unknown compensator {compensator!r}")
+    bounds = _bounds(compensator, fir_bound)
+    settled, _ = settled_loop([scenario], settings)
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    init = qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(population), lo, hi)
+    history: list[float] = []
+    evaluations = 0
+    best = [np.inf]
+
+    def objective(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        nonlocal evaluations
+        xs = np.atleast_2d(x.T).T if x.ndim == 1 else x
+        size = xs.shape[1]
+        tr = run_branch(settled, np.zeros(size, dtype=np.intp), compensator,
+                        _decode(compensator, xs), settings)
+        score = M.ise(tr.last(settings.window).error)
+        evaluations += size
+        best[0] = min(best[0], float(np.min(score)))
+        history.append(best[0])
+        if progress:
+            progress(len(history), generations + 1)
+        return np.asarray(score)
+
+    result = differential_evolution(
+        objective, bounds, maxiter=generations, popsize=1, init=init, mutation=mutation,
+        recombination=crossover, seed=seed, polish=False, vectorized=True, updating="deferred",
+        tol=0.0,
+    )
+    params = {k: (v.reshape(-1).tolist() if isinstance(v, np.ndarray) and v.size > 1 else
+                  float(np.asarray(v).reshape(-1)[0]))
+              for k, v in _decode(compensator, result.x[:, None]).items()}
+    return TuningResult(scenario.name, compensator, params, float(result.fun), history, evaluations)
