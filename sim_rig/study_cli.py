@@ -1,0 +1,239 @@
+"""``sim-rig study``: offline stiction study (metrics, plots, the thesis table, DE tuning)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from plc_runtime.blocks import COMPENSATORS, BlockParamError
+
+from .loop import LoopSpec
+from .plant import TankParams, TransmitterParams
+from .plots import plot_grid, plot_run
+from .progress import Progress
+from .report import LABELS, metrics_table, table_7_9, table_7_10
+from .scenarios import (
+    CASES,
+    RIG_MODELS,
+    THESIS_COMPENSATORS,
+    get_scenario,
+    scenario_names,
+    thesis_params,
+)
+from .study import StudyResult, StudySettings, compare, tune
+
+
+def parse_param(text: str) -> tuple[str, Any]:
+    """``k=v``: numbers, comma-separated number lists, true/false, or a bare word."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--param expects key=value, got {text!r}")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    if not key:
+        raise argparse.ArgumentTypeError(f"--param has an empty name in {text!r}")
+    if raw.lower() in ("true", "false"):
+        return key, raw.lower() == "true"
+    try:
+        if "," in raw:
+            return key, [float(x) for x in raw.split(",")]
+        return key, float(raw)
+    except ValueError:
+        if "," in raw:
+            raise argparse.ArgumentTypeError(
+                f"--param {key}: list items must be numbers, got {raw!r}") from None
+        return key, raw
+
+
+def add_loop_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("plant and loop")
+    g.add_argument("--gain", type=float, default=8.9, help="plant gain K, cm/%% (default 8.9)")
+    g.add_argument("--tau-s", type=float, default=319.8, help="plant time constant, s")
+    g.add_argument("--integrating", action="store_true", help="integrating tank (constant outflow)")
+    g.add_argument("--valve-lag-s", type=float, default=0.5, help="healthy valve lag, s")
+    g.add_argument("--noise-ma", type=float, default=0.005, help="transmitter noise, mA rms")
+    g.add_argument("--dt", type=float, default=0.2, help="scan period, s (default 0.2)")
+    g.add_argument("--kc", type=float, default=4.0, help="PI gain, %%/cm")
+    g.add_argument("--ti-s", type=float, default=12.0, help="PI integral time, s")
+    g.add_argument("--settle-s", type=float, default=3000.0,
+                   help="uncompensated settling time before the compensator is switched on, s")
+    g.add_argument("--run-s", type=float, default=500.0,
+                   help="time with the compensator on; the window is its end, s")
+    g.add_argument("--window", type=int, default=1000, help="metric window, samples")
+    g.add_argument("--seed", type=int, default=1, help="noise seed")
+
+
+def settings_from(args: argparse.Namespace) -> StudySettings:
+    spec = LoopSpec(
+        dt=args.dt,
+        tank=TankParams(gain_cm_per_pct=args.gain, tau_s=args.tau_s, integrating=args.integrating,
+                        valve_lag_s=args.valve_lag_s),
+        transmitter=TransmitterParams(noise_ma=args.noise_ma),
+        pi={"kc": args.kc, "ti_s": args.ti_s},
+    )
+    return StudySettings(settle_s=args.settle_s, run_s=args.run_s, window=args.window,
+                         seed=args.seed, spec=spec)
+
+
+def add_parser(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "study", help="offline closed-loop stiction study",
+        description="Run the offline closed loop and print the Table 7.9 metrics "
+                    "(ISE%%, max_e%%, Var%%, E%%, SA) over the last window.",
+    )
+    p.add_argument("--scenario", default="kano/undershoot",
+                   help=f"stiction scenario (default kano/undershoot): {', '.join(scenario_names())}")
+    p.add_argument("--compensator", default="none",
+                   help=f"compensator: {', '.join(COMPENSATORS)} (default none)")
+    p.add_argument("--param", action="append", type=parse_param, default=[], metavar="K=V",
+                   help="compensator parameter (repeat; lists comma-separated: weights=5,5,-4.3,1.4)")
+    p.add_argument("--thesis-params", action="store_true",
+                   help="use the thesis' Chapter 7 parameters for this compensator and scenario")
+    p.add_argument("--json", action="store_true", help="print JSON (no progress bar)")
+    p.add_argument("--plot", type=Path, help="write a PNG of PV/SP, OP and stem position")
+    p.add_argument("--table", action="store_true",
+                   help="every compensator x scenario x model with the thesis' parameters")
+    p.add_argument("--out", type=Path, default=Path("study-output"),
+                   help="--table output folder (Markdown table + one PNG per compensator)")
+    p.add_argument("--tune", choices=["de"], help="tune the compensator's parameters by DE")
+    p.add_argument("--population", type=int, default=20)
+    p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--fir-bound", type=float, default=None,
+                   help="DE-FIR weight bound (default 5: [-5, 5])")
+    add_loop_options(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        settings = settings_from(args)
+        if args.table:
+            return _run_table(args, settings)
+        if args.tune:
+            return _run_tune(args, settings)
+        return _run_single(args, settings)
+    except (ValueError, BlockParamError) as exc:
+        print(f"sim-rig study: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _emit(args: argparse.Namespace, payload: Any, text: str) -> None:
+    if args.json:
+        print(json.dumps(payload, indent=2))
+    else:
+        print(text)
+
+
+def _run_single(args: argparse.Namespace, settings: StudySettings) -> int:
+    scenario = get_scenario(args.scenario)
+    params: dict[str, Any] = dict(args.param)
+    if args.thesis_params:
+        if not scenario.rig or args.compensator == "none":
+            raise ValueError("--thesis-params needs a rig scenario and a compensator")
+        params = {**thesis_params(scenario.model, scenario.case)[args.compensator], **params}
+    if args.compensator not in COMPENSATORS:
+        raise ValueError(f"unknown compensator {args.compensator!r}; accepted: "
+                         f"{', '.join(COMPENSATORS)}")
+    # validate before the (long) settling run
+    from plc_runtime.blocks import make_compensator
+    make_compensator(args.compensator, settings.spec.dt, 1, **params)
+    results = compare([scenario], [(args.compensator, [params])], settings,
+                      keep_traces=args.plot is not None)
+    r = results[0]
+    if args.plot is not None and r.traces is not None:
+        plot_run(r.traces, args.plot, f"{scenario.name}: {LABELS.get(r.compensator)} {params}",
+                 switch_s=settings.settle_s, last_s=settings.run_s + 600.0)
+    payload = _result_json(r, settings)
+    _emit(args, payload, metrics_table(results) + (f"\nplot: {args.plot}" if args.plot else ""))
+    return 0
+
+
+def _result_json(r: StudyResult, settings: StudySettings) -> dict[str, Any]:
+    d = r.as_dict()
+    d["window_samples"] = settings.window
+    d["dt_s"] = settings.spec.dt
+    d["settle_s"] = settings.settle_s
+    d["run_s"] = settings.run_s
+    return d
+
+
+def full_table(settings: StudySettings, progress: Progress | None = None
+               ) -> list[StudyResult]:
+    """Every thesis compensator in every rig scenario of both models, with Chapter 7 params."""
+    results: list[StudyResult] = []
+    for m, model in enumerate(RIG_MODELS):
+        scs = [get_scenario(f"{model}/{c}") for c in CASES]
+        comps: list[tuple[str, list[dict[str, Any]]]] = [("none", [{}] * len(scs))]
+        comps += [(c, [thesis_params(model, s.case)[c] for s in scs]) for c in THESIS_COMPENSATORS]
+        step = len(comps)
+
+        def report(done: int, total: int, m: int = m, step: int = step) -> None:
+            if progress:
+                progress(m * step + done, len(RIG_MODELS) * step)
+
+        results += compare(scs, comps, settings, keep_traces=True, progress=report)
+    return results
+
+
+def _run_table(args: argparse.Namespace, settings: StudySettings) -> int:
+    t0 = time.perf_counter()
+    results = full_table(settings, Progress("table", enabled=None if not args.json else False))
+    elapsed = time.perf_counter() - t0
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    pngs = []
+    for comp in ("none", *THESIS_COMPENSATORS):
+        runs = [(r.scenario, r.traces) for r in results if r.compensator == comp and r.traces]
+        pngs.append(plot_grid(runs, out / f"{comp}.png", f"{LABELS[comp]} (thesis Chapter 7 "
+                              "parameters); dashed: compensator on",
+                              switch_s=settings.settle_s))
+    md = _table_markdown(results, settings, elapsed)
+    (out / "table.md").write_text(md, encoding="utf-8")
+    payload = {"elapsed_s": elapsed, "results": [_result_json(r, settings) for r in results],
+               "table": str(out / "table.md"), "plots": [str(p) for p in pngs]}
+    _emit(args, payload, md + f"\nwritten: {out / 'table.md'}, {len(pngs)} PNGs in {out}/")
+    return 0
+
+
+def _table_markdown(results: list[StudyResult], settings: StudySettings, elapsed: float) -> str:
+    s = settings
+    t = s.spec.tank
+    head = (
+        "## Table 7.9 reproduction (ours (thesis))\n\n"
+        f"Plant: K = {t.gain_cm_per_pct} cm/%, tau = {t.tau_s} s, Hd = {t.head_offset_cm} cm, "
+        f"{'integrating' if t.integrating else 'self-regulating'}, valve lag {t.valve_lag_s} s; "
+        f"PI Kc = {s.spec.pi['kc']} %/cm, Ti = {s.spec.pi['ti_s']} s; Ts = {s.spec.dt} s; "
+        f"noise {s.spec.transmitter.noise_ma} mA; settle {s.settle_s:.0f} s uncompensated, "
+        f"compensator on for {s.run_s:.0f} s, metrics over the last {s.window} samples; "
+        f"seed {s.seed}. SA = stem direction reversals of at least {s.stem_threshold} %. "
+        f"Run time {elapsed:.1f} s.\n\n"
+    )
+    return (head + table_7_9(results) + "\n## Table 7.10 ranking, Kano model (ours (thesis))\n\n"
+            + table_7_10(results) + "\n")
+
+
+def _run_tune(args: argparse.Namespace, settings: StudySettings) -> int:
+    scenario = get_scenario(args.scenario)
+    if args.compensator in ("none", "lms_fir"):
+        raise ValueError("--tune de takes one of: knocker, dither, cr, backlash_inverse, de_fir")
+    t0 = time.perf_counter()
+    res = tune(scenario, args.compensator, settings, population=args.population,
+               generations=args.generations, fir_bound=args.fir_bound, seed=args.seed,
+               progress=Progress("tune", enabled=None if not args.json else False))
+    elapsed = time.perf_counter() - t0
+    results = compare([scenario], [(args.compensator, [res.params])], settings,
+                      keep_traces=args.plot is not None)
+    r = results[0]
+    if args.plot is not None and r.traces is not None:
+        plot_run(r.traces, args.plot, f"{scenario.name}: DE-tuned {LABELS[r.compensator]}",
+                 switch_s=settings.settle_s, last_s=settings.run_s + 600.0)
+    payload = {"tuned": {"params": res.params, "ise": res.score, "history": res.history,
+                         "evaluations": res.evaluations, "elapsed_s": elapsed},
+               "result": _result_json(r, settings)}
+    text = (f"DE-tuned {args.compensator} on {scenario.name} in {elapsed:.1f} s "
+            f"({res.evaluations} evaluations): {res.params}\nbest ISE per generation: "
+            + ", ".join(f"{h:.4f}" for h in res.history) + "\n" + metrics_table(results))
+    _emit(args, payload, text)
+    return 0

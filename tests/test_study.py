@@ -1,0 +1,191 @@
+"""The plant, the offline closed loop and the reproduction of the thesis' comparison (issue 3)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plc_runtime import metrics as M
+from sim_rig.loop import ClosedLoop
+from sim_rig.plant import TankParams, TankPlant
+from sim_rig.scenarios import (
+    CASES,
+    RIG_MODELS,
+    THESIS_COMPENSATORS,
+    get_scenario,
+    scenario_names,
+    thesis_params,
+)
+from sim_rig.study import StudyResult, StudySettings, compare, run_branch, settled_loop, tune
+from sim_rig.study_cli import full_table
+
+SETTINGS = StudySettings()
+
+
+@pytest.fixture(scope="module")
+def table() -> list[StudyResult]:
+    return full_table(SETTINGS)
+
+
+def _get(results: list[StudyResult], comp: str, scenario: str) -> StudyResult:
+    (r,) = [r for r in results if r.compensator == comp and r.scenario == scenario]
+    return r
+
+
+@pytest.mark.parametrize("integrating", [False, True])
+def test_linearisation_at_15_cm_matches_K_and_tau(integrating: bool) -> None:
+    """A 0.2 % valve step at the operating point: gain and 63 % time within 2 % of K, tau."""
+    params = TankParams(valve_lag_s=0.0, integrating=integrating)
+    plant = TankPlant(0.2, 1, params)
+    plant.reset(15.0, params.u0_pct)
+    du = 0.2
+    n = int(5 * params.tau_s / 0.2)
+    levels = np.array([plant.step(np.array([params.u0_pct + du]))[0] for _ in range(n)])
+    if integrating:
+        slope = (levels[-1] - levels[0]) / ((n - 1) * 0.2)
+        assert slope / du == pytest.approx(params.gain_cm_per_pct / params.tau_s, rel=0.02)
+        return
+    dh = levels - 15.0
+    k_measured = dh[-1] / du / (1 - np.exp(-5))
+    t63 = (np.argmax(dh >= 0.632 * dh[-1] / (1 - np.exp(-5))) + 1) * 0.2
+    assert k_measured == pytest.approx(8.9, rel=0.02)
+    assert t63 == pytest.approx(319.8, rel=0.02)
+    assert TankPlant(0.2, 1, params).linearisation() == pytest.approx((8.9, 319.8), rel=1e-9)
+
+
+def test_plant_clamps_at_empty_and_overflow() -> None:
+    plant = TankPlant(0.2, 2)
+    plant.reset(np.array([1.0, 29.0]), np.array([0.0, 100.0]))
+    for _ in range(5000):
+        plant.step(np.array([0.0, 100.0]))
+    assert plant.level.tolist() == [0.0, 30.0]
+
+
+def test_no_stiction_settles_at_setpoint_without_offset() -> None:
+    loop = ClosedLoop(1, seed=3, start_level_cm=12.0)
+    tr = loop.run(5000, sp=15.0)
+    assert tr is not None
+    window = tr.last(1000)
+    assert abs(window.level.mean() - 15.0) < 0.02
+    assert np.ptp(window.level) < 0.3
+
+
+def test_scenarios_are_addressable_by_name() -> None:
+    names = scenario_names()
+    assert {f"{m}/{c}" for m in RIG_MODELS for c in CASES} <= set(names)
+    assert "sim/two_layer/overshoot" in names
+    sc = get_scenario("he/overshoot")
+    assert (sc.model, sc.params) == ("he", {"fs": 30.0, "fd": -15.0})
+    with pytest.raises(ValueError, match="accepted"):
+        get_scenario("kano/sideways")
+
+
+def test_every_rig_scenario_shows_a_sustained_limit_cycle(table: list[StudyResult]) -> None:
+    healthy_pp = None
+    for model in RIG_MODELS:
+        for case in CASES:
+            r = _get(table, "none", f"{model}/{case}")
+            assert r.traces is not None
+            pv = r.traces.pv[0, -5000:]
+            # peak-to-peak of the 5 s moving average, over the last 1000 s
+            smooth = np.convolve(pv, np.ones(25) / 25, mode="valid")
+            assert np.ptp(smooth) > 2.0, (model, case, np.ptp(smooth))
+            healthy_pp = 6 * np.sqrt(r.healthy["var"])
+            assert np.ptp(smooth) > 10 * healthy_pp
+            # sustained: the last 200 s are as wide as the 200 s before them
+            assert np.ptp(smooth[-1000:]) > 0.7 * np.ptp(smooth[-2000:-1000])
+
+
+@pytest.mark.parametrize("case", ["deadband", "undershoot"])
+@pytest.mark.parametrize("model", RIG_MODELS)
+@pytest.mark.parametrize("comp", ["knocker", "dither", "de_fir"])
+def test_thesis_compensators_cut_the_variance(
+    table: list[StudyResult], comp: str, model: str, case: str
+) -> None:
+    r = _get(table, comp, f"{model}/{case}")
+    assert r.percentages["Var%"] > 80.0, r.percentages
+
+
+@pytest.mark.parametrize("comp", ["cr", "backlash_inverse", "lms_fir"])
+@pytest.mark.parametrize("scenario", ["kano/deadband", "kano/undershoot", "he/undershoot"])
+def test_other_compensators_reduce_oscillation(
+    table: list[StudyResult], comp: str, scenario: str
+) -> None:
+    r = _get(table, comp, scenario)
+    assert r.metrics["var"] < 0.2 * r.reference["var"], r.percentages
+
+
+def test_every_compensator_is_reported_in_every_scenario(table: list[StudyResult]) -> None:
+    for comp in ("none", *THESIS_COMPENSATORS):
+        for model in RIG_MODELS:
+            for case in CASES:
+                r = _get(table, comp, f"{model}/{case}")
+                assert all(np.isfinite(v) for v in r.percentages.values()), (comp, model, case)
+
+
+def test_study_is_deterministic_for_a_seed() -> None:
+    s = StudySettings(settle_s=600.0, run_s=200.0)
+    sc = [get_scenario("kano/undershoot")]
+    comps = [("knocker", [thesis_params("kano", "undershoot")["knocker"]])]
+    a = compare(sc, comps, s)[0].metrics
+    b = compare(sc, comps, s)[0].metrics
+    assert a == b
+    c = compare(sc, comps, StudySettings(settle_s=600.0, run_s=200.0, seed=2))[0].metrics
+    assert c != a
+
+
+def test_de_tuning_is_at_least_as_good_as_the_thesis_weights() -> None:
+    sc = get_scenario("kano/undershoot")
+    tuned = tune(sc, "de_fir", SETTINGS, seed=0)
+    assert tuned.evaluations == 20 * 11
+    assert tuned.history == sorted(tuned.history, reverse=True)
+    loop, _ = settled_loop([sc], SETTINGS)
+    thesis_w = thesis_params("kano", "undershoot")["de_fir"]
+    thesis = run_branch(loop, [0], "de_fir", thesis_w, SETTINGS)
+    thesis_ise = float(M.ise(thesis.last(SETTINGS.window).error)[0])
+    assert tuned.score <= thesis_ise
+    # the reported weights reproduce the reported score
+    again = run_branch(loop, [0], "de_fir", tuned.params, SETTINGS)
+    assert float(M.ise(again.last(SETTINGS.window).error)[0]) == pytest.approx(tuned.score)
+
+
+@pytest.mark.parametrize("new_sp", [20.0, 10.0])
+def test_setpoint_change_is_tracked_with_de_fir(new_sp: float) -> None:
+    sc = get_scenario("kano/undershoot")
+    loop, _ = settled_loop([sc], SETTINGS)
+    loop.set_compensator("de_fir", **thesis_params("kano", "undershoot")["de_fir"])
+    loop.run(1500, sp=15.0, record=False)
+    tr = loop.run(3000, sp=new_sp)
+    assert tr is not None
+    tail = tr.last(1000)
+    assert abs(tail.pv.mean() - new_sp) < 0.3
+    assert np.sqrt(M.variance(tail.error)[0]) < 1.0
+
+
+def test_study_cli_json_and_plot(tmp_path: Path) -> None:
+    png = tmp_path / "k.png"
+    out = subprocess.run(
+        [sys.executable, "-m", "sim_rig.cli", "study", "--scenario", "kano/undershoot",
+         "--compensator", "knocker", "--param", "a=30", "--param", "tau_s=3.3",
+         "--param", "period_s=6.67", "--settle-s", "1500", "--json", "--plot", str(png)],
+        capture_output=True, text=True, check=True,
+    )
+    data = json.loads(out.stdout)
+    assert set(data["table_7_9"]) == {"ISE%", "max_e%", "Var%", "E%", "SA"}
+    assert data["table_7_9"]["Var%"] > 50
+    assert png.stat().st_size > 10_000
+
+
+def test_study_cli_rejects_bad_parameters() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "sim_rig.cli", "study", "--compensator", "knocker",
+         "--param", "a=30", "--param", "tau_s=9", "--param", "period_s=5"],
+        capture_output=True, text=True,
+    )
+    assert out.returncode == 2
+    assert "tau_s must be shorter than period_s" in out.stderr
