@@ -97,3 +97,14 @@ class ControlChain:
             raise ValueError("stiction model batch does not match the chain")
         new.reset(self.command, self.stem)
         self.stiction = new
+
+    def force_output(self, command: Array | float) -> None:
+        """The valve was driven to ``command`` % from outside the chain (a safe output): make
+        every stage agree with it so the next scan continues bumplessly from there."""
+        v = np.clip(as_batch(command, self.batch, "command"), 0.0, 100.0)
+        u_c = np.clip(self.compensator.steady_input(v), 0.0, 100.0)
+        self.compensator.reset(u_c)
+        self.pi.output = u_c.copy()
+        self.pi.hold()
+        self.stiction.reset(v, v)
+        self.op, self.command, self.stem = u_c, v.copy(), self.stiction.position.copy()

@@ -1,0 +1,211 @@
+"""The controller runtime against the simulated slave over real TCP on loopback (issue 5)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+
+import numpy as np
+import pytest
+
+from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
+from plc_runtime.changes import CompensatorChange, SetpointChange, StictionChange
+from plc_runtime.runtime import BlockSpec, Controller, RuntimeConfig, SafeAction, ScanSample
+from sim_rig.scenarios import get_scenario, thesis_params
+from sim_rig.slave import ClockSpec, SimulatedRig, SlaveConfig
+from sim_rig.study import StudySettings, compare
+
+KANO_US = {"S": 45.0, "J": 15.0}
+KNOCKER_US = thesis_params("kano", "undershoot")["knocker"]
+
+
+@asynccontextmanager
+async def rig_and_controller(
+    clock: str,
+    seed: int = 1,
+    start_level: float | None = 12.0,
+    on_scan: Callable[[ScanSample], None] | None = None,
+    **config: object,
+) -> AsyncIterator[tuple[SimulatedRig, Controller, ModbusIODevice]]:
+    slave = SlaveConfig(
+        port=0, clock=ClockSpec.parse(clock), seed=seed, initial_level_cm=start_level
+    )
+    async with SimulatedRig(slave) as rig:
+        io = ModbusIODevice(ModbusIOConfig(port=rig.port, timeout_s=0.2), seed=seed)
+        await io.connect()
+        controller = Controller(
+            io,
+            RuntimeConfig(clock=clock, **config),  # type: ignore[arg-type]
+            on_scan=on_scan,
+        )
+        try:
+            yield rig, controller, io
+        finally:
+            await io.close()
+
+
+async def test_no_stiction_settles_at_15_cm() -> None:
+    async with rig_and_controller("lockstep") as (rig, c, _):
+        await c.run(4000)
+        k = c.kpi()
+        assert abs(rig.level_cm - 15.0) < 0.2
+        assert k["var"] < 0.01
+        assert c.health()["alarms"] == []
+
+
+async def test_knocker_on_mid_run_agrees_with_the_offline_study() -> None:
+    """Same scenario, seed protocol and windows as the offline study: the HIL variance
+    reduction must agree with the simulation's prediction."""
+    settings = StudySettings()
+    async with rig_and_controller("lockstep", stiction=BlockSpec(name="kano", params=KANO_US)) as (
+        _,
+        c,
+        _io,
+    ):
+        await c.run(settings.settle_steps)
+        uncompensated = c.kpi()
+        pv_pp = float(np.ptp(c.kpi_buffer.ordered()[0]))
+        assert pv_pp > 8.0, "Kano undershoot must show a sustained limit cycle"
+        ack = c.submit(CompensatorChange(name="knocker", params=KNOCKER_US), "k1")
+        await c.run(settings.run_steps)
+        compensated = c.kpi()
+    assert ack.result().ok and ack.result().applied_at_scan == settings.settle_steps
+    hil_var_pct = 100 * (1 - compensated["var"] / uncompensated["var"])
+    offline = compare([get_scenario("kano/undershoot")], [("knocker", [KNOCKER_US])], settings)
+    predicted = offline[0].percentages["Var%"]
+    assert hil_var_pct > 70.0
+    assert abs(hil_var_pct - predicted) < 6.0, (hil_var_pct, predicted)
+
+
+async def test_switching_is_atomic_and_invalid_changes_change_nothing() -> None:
+    async with rig_and_controller("lockstep") as (_, c, _io):
+        await c.run(50)
+        before = c.state()
+        bad = [
+            c.submit(
+                CompensatorChange(name="knocker", params={"a": 30, "tau_s": 9, "period_s": 5}), "b1"
+            ),
+            c.submit(CompensatorChange(name="warp_drive"), "b2"),
+            c.submit(StictionChange(model="kano", params={"S": 45}), "b3"),
+        ]
+        for fut in bad:
+            ack = fut.result()
+            assert not ack.ok and ack.reason
+        await c.run(5)
+        assert {k: v for k, v in c.state().items() if k != "scan"} == {
+            k: v for k, v in before.items() if k != "scan"
+        }
+        assert "tau_s must be shorter" in bad[0].result().reason  # type: ignore[operator]
+        assert "accepted" in bad[1].result().reason  # type: ignore[operator]
+        good = c.submit(SetpointChange(value_cm=16.0), "g1")
+        again = c.submit(SetpointChange(value_cm=17.0), "g1")  # duplicate id: applied once
+        await c.run(1)
+        assert good.result().ok and again is good
+        assert c.setpoint == 16.0
+
+
+async def test_slave_restarts_are_ridden_through_20_times() -> None:
+    samples: list[ScanSample] = []
+    async with rig_and_controller(
+        "scaled:50",
+        start_level=None,
+        on_scan=samples.append,
+        stiction=BlockSpec(name="kano", params=KANO_US),
+    ) as (rig, c, io):
+        task = asyncio.create_task(c.run())
+        await rig.elapse(60.0)
+        for _ in range(20):
+            n_before = len(samples)
+            await rig.restart(down_s=5.0)
+            outage = samples[n_before:]
+            first_bad = next((i for i, s in enumerate(outage) if s.quality != "good"), None)
+            assert first_bad is not None, "the outage must be seen"
+            assert first_bad <= 2  # alarm within 2 scans of the slave going away
+            bad = outage[first_bad:]
+            assert all("input_comm_error" in s.alarms for s in bad if s.quality != "good")
+            held = outage[first_bad - 1] if first_bad else samples[n_before - 1]
+            # hold: the PI output and the valve command stay where they were, no wind-up
+            assert {s.op_pct for s in bad if s.quality != "good"} == {held.op_pct}
+            # ... and the valve keeps the last command it received (one value for the outage)
+            assert len({s.stem_pct for s in bad if s.quality != "good"}) == 1
+            deadline = time.monotonic() + 10.0
+            while not (io.connected and samples[-1].quality == "good"):
+                assert time.monotonic() < deadline, "did not reconnect"
+                await asyncio.sleep(0.01)
+            resumed = next(s for s in samples[n_before + first_bad:] if s.quality == "good")
+            held_stem = next(s.stem_pct for s in bad if s.quality != "good")
+            assert abs(resumed.op_pct - held.op_pct) < 2.0  # bumpless resumption
+            assert abs(resumed.stem_pct - held_stem) < 2.0
+            assert "input_comm_error" not in c.alarms
+            await rig.elapse(5.0)
+        assert not task.done(), "the runtime must never exit"
+        c.stop()
+        await task
+    assert io.reconnects >= 20
+
+
+@pytest.mark.parametrize(
+    ("fault", "alarm"),
+    [
+        ("open", "input_ne43_low"),
+        ("short", "input_ne43_high"),
+        ("frozen", "input_frozen"),
+        ("drift", "input_implausible_below_empty"),
+    ],
+)
+@pytest.mark.parametrize("action", ["hold", "safe_output"])
+async def test_transmitter_faults_alarm_and_safe_action_within_1_s(
+    fault: str, alarm: str, action: str
+) -> None:
+    safe = SafeAction(action=action, output_pct=10.0)  # type: ignore[arg-type]
+    async with rig_and_controller("lockstep", start_level=None, safe_action=safe) as (rig, c, _):
+        await c.run(100)
+        before = c.last_output
+        faults = rig.faults
+        {
+            "open": faults.open_circuit,
+            "short": faults.short_circuit,
+            "frozen": faults.freeze,
+            "drift": lambda: faults.drift(-2.0),
+        }[fault]()
+        t_fault = c.scan_count
+        for _ in range(40):
+            await c.run(1)
+            if alarm in c.alarms:
+                break
+        assert alarm in c.alarms
+        # the fault starts at the slave's next plant step, one scan after it is injected; a drift
+        # of -2 mA/s needs ~1.2 s to carry 17.5 mA below the tank's empty reading (15.3 mA)
+        detected_s = (c.scan_count - t_fault - 1) * c.dt
+        assert detected_s <= 1.0 + (1.4 if fault == "drift" else 0.0), detected_s
+        at_alarm = c.last_output
+        await c.run(3)
+        if action == "safe_output":
+            assert c.last_output == 10.0
+        else:
+            assert c.last_output == at_alarm  # held
+            if fault != "drift":  # a drift moves the PV (and the PI) before it is implausible
+                assert at_alarm == pytest.approx(before, abs=0.5)
+        faults.clear()
+        await c.run(10)
+        assert not [a for a in c.alarms if a.startswith("input_")]
+        await c.run(500)
+        assert abs(rig.level_cm - 15.0) < 0.5
+
+
+async def test_overruns_are_counted_and_statistics_are_plausible() -> None:
+    def slow_once(sample: ScanSample) -> None:
+        if sample.scan == 20:
+            time.sleep(0.25)  # one scan blocks for more than a period
+
+    async with rig_and_controller("scaled:4", start_level=None, on_scan=slow_once) as (_, c, _io):
+        await c.run(60)
+        h = c.health()
+    assert h["scans"] == 60
+    assert h["overruns"] >= 1
+    assert h["skipped_slots"] >= 4
+    assert 0 <= h["lateness_p50_ms"] < 5.0
+    assert h["scan_duration_max_ms"] >= 250.0
+    assert h["lateness_max_ms"] < 50.0  # the schedule skipped ahead instead of bursting
