@@ -23,6 +23,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -178,6 +179,7 @@ class Controller:
         self.mode: Literal["auto", "manual"] = "auto"
         self.recorder = recorder
         self.on_scan = on_scan
+        self.listeners: list[Callable[[ScanSample], None]] = []  # e.g. telemetry; must not block
         self.stats = LatenessStats()
         self.scheduler = ScanScheduler(c.clock_mode.wall_period(self.dt), self.stats)
         self.kpi_buffer = KpiBuffer(c.kpi_window)
@@ -296,6 +298,23 @@ class Controller:
                 "alarms": sorted(self.alarms),
                 "recorder_dropped": self.recorder.dropped if self.recorder else 0}
 
+    def start_recording(self, path: str | Path, **options: Any) -> Recorder:
+        """Record from the next scan on to ``path`` (a running recording is replaced)."""
+        old = self.recorder
+        self.recorder = Recorder(path, **options)
+        if old is not None:
+            old.close()
+        log.info("recording started", path=str(path))
+        return self.recorder
+
+    def stop_recording(self) -> Path | None:
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            return None
+        rec.close()
+        log.info("recording stopped", path=str(rec.path), rows=rec.written, dropped=rec.dropped)
+        return rec.path
+
     @property
     def sim_time_s(self) -> float:
         return self.scan_count * self.dt
@@ -368,6 +387,8 @@ class Controller:
             ))
         if self.on_scan is not None:
             self.on_scan(sample)
+        for listener in self.listeners:
+            listener(sample)
         self.scan_count += 1
         return sample
 
@@ -384,9 +405,10 @@ class Controller:
         return self.last_output
 
     def _resume(self) -> None:
-        """Good input again: continue bumplessly from what the valve was last sent (the safe
-        output, or under ``hold`` the last command that reached the valve)."""
-        if abs(float(self.chain.stem[0]) - self.last_output) > 1e-9:
+        """Good input again: continue bumplessly. Under ``hold`` the chain kept its state and the
+        PI re-seeds its integral from the held output; after a ``safe_output`` every stage is
+        first made to agree with the safe value the valve was driven to."""
+        if self.safe_action.action == "safe_output":
             self.chain.force_output(self.last_output)
         log.info("input good again: resuming", scan=self.scan_count)
 

@@ -135,9 +135,9 @@ async def test_slave_restarts_are_ridden_through_20_times() -> None:
                 assert time.monotonic() < deadline, "did not reconnect"
                 await asyncio.sleep(0.01)
             resumed = next(s for s in samples[n_before + first_bad:] if s.quality == "good")
-            held_stem = next(s.stem_pct for s in bad if s.quality != "good")
-            assert abs(resumed.op_pct - held.op_pct) < 2.0  # bumpless resumption
-            assert abs(resumed.stem_pct - held_stem) < 2.0
+            # bumpless: the PI continues from its held output (the slave shut the valve while
+            # it was down, so the level moved; the proportional kick is not applied at resume)
+            assert abs(resumed.op_pct - held.op_pct) < 2.0
             assert "input_comm_error" not in c.alarms
             await rig.elapse(5.0)
         assert not task.done(), "the runtime must never exit"

@@ -1,0 +1,104 @@
+"""A local MQTT broker for tests and the demo: mosquitto when installed, else embedded amqtt.
+
+mosquitto runs as a child process with a generated config (loopback listener, anonymous, no
+persistence); amqtt runs in the caller's event loop (MQTT 3.1.1 only, see shared/mqtt-notes.md:
+bind explicitly, name the anonymous auth plugin, retained messages are lost on restart). Both
+bind 127.0.0.1 on a free port and support ``restart()`` on the same port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import socket
+import subprocess
+import tempfile
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, Self
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _wait_port(port: int, timeout: float = 10.0) -> None:
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while True:
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+            return
+        except OSError:
+            if loop.time() > deadline:
+                raise TimeoutError(f"broker did not open port {port}") from None
+            await asyncio.sleep(0.05)
+
+
+class LocalBroker:
+    def __init__(self, kind: Literal["auto", "mosquitto", "amqtt"] = "auto",
+                 port: int | None = None) -> None:
+        if kind == "auto":
+            kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
+        self.kind: Literal["mosquitto", "amqtt"] = kind  # type: ignore[assignment]
+        self.port = port or free_port()
+        self.host = "127.0.0.1"
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._amqtt: Any = None
+        self._dir = tempfile.TemporaryDirectory(prefix="tankrig-broker-")
+
+    @property
+    def supports_mqtt5(self) -> bool:
+        return self.kind == "mosquitto"
+
+    async def start(self) -> None:
+        if self.kind == "mosquitto":
+            conf = Path(self._dir.name) / "mosquitto.conf"
+            conf.write_text(
+                f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+                "log_dest none\n", encoding="utf-8")
+            exe = shutil.which("mosquitto")
+            assert exe is not None
+            self._proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL)
+            await _wait_port(self.port)
+        else:
+            from amqtt.broker import Broker
+
+            if self._amqtt is None:
+                self._amqtt = Broker({
+                    "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{self.port}"}},
+                    "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin":
+                                {"allow_anonymous": True}},
+                })
+            await self._amqtt.start()
+            await _wait_port(self.port)
+
+    async def stop(self) -> None:
+        if self._proc is not None:
+            self._proc.kill()
+            await asyncio.to_thread(self._proc.wait)
+            self._proc = None
+        elif self._amqtt is not None:
+            with contextlib.suppress(Exception):
+                await self._amqtt.shutdown()
+
+    async def restart(self, down_s: float = 0.5) -> None:
+        await self.stop()
+        await asyncio.sleep(down_s)
+        await self.start()
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        await self.stop()
+        self._dir.cleanup()

@@ -1,0 +1,310 @@
+"""Operating the rig over MQTT through a real broker, against the slave over TCP (issue 6)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import random
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+import pytest
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
+from plc_runtime.mqtt import MqttConfig, MqttInterface
+from plc_runtime.runtime import Controller, RuntimeConfig
+from sim_rig.broker import LocalBroker
+from sim_rig.slave import ClockSpec, SimulatedRig, SlaveConfig
+
+PREFIX = "tankrig/test"
+
+
+class Operator:
+    """A test client: sends commands, collects replies and the latest retained documents."""
+
+    def __init__(self, client: aiomqtt.Client) -> None:
+        self.client = client
+        self.replies: dict[str, dict[str, Any]] = {}
+        self.all_replies: list[dict[str, Any]] = []
+        self.latest: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.events: dict[str, asyncio.Event] = {}
+        self._task: asyncio.Task[None] | None = None
+
+    async def start(self) -> None:
+        await self.client.subscribe(f"{PREFIX}/#", qos=1)
+        self._task = asyncio.create_task(self._listen())
+
+    async def _listen(self) -> None:
+        async for m in self.client.messages:
+            sub = str(m.topic)[len(PREFIX) + 1:]
+            if sub.startswith("cmd/"):
+                continue
+            raw = bytes(m.payload) if isinstance(m.payload, bytes | bytearray) else b""
+            try:
+                doc = json.loads(raw)
+            except ValueError:
+                doc = raw.decode()
+            self.latest[sub] = doc
+            self.counts[sub] = self.counts.get(sub, 0) + 1
+            if sub == "reply" or sub.startswith("replies/"):
+                self.all_replies.append(doc)
+                if isinstance(doc, dict) and doc.get("id") is not None:
+                    self.replies[doc["id"]] = doc
+                    self.events.setdefault(doc["id"], asyncio.Event()).set()
+
+    async def command(self, name: str, body: dict[str, Any], timeout: float = 10.0
+                      ) -> dict[str, Any]:
+        cid = body["id"]
+        event = self.events.setdefault(cid, asyncio.Event())
+        event.clear()
+        await self.client.publish(f"{PREFIX}/cmd/{name}", json.dumps(body), qos=1)
+        await asyncio.wait_for(event.wait(), timeout)
+        return self.replies[cid]
+
+    async def wait_for(self, sub: str, n: int = 1, timeout: float = 10.0) -> Any:
+        start = self.counts.get(sub, 0)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while self.counts.get(sub, 0) < start + n:
+            if loop.time() > deadline:
+                raise TimeoutError(f"no {sub} message")
+            await asyncio.sleep(0.02)
+        return self.latest[sub]
+
+    async def stop(self) -> None:
+        if self._task:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                await self._task
+
+
+@asynccontextmanager
+async def running_rig(
+    tmp_path: Path, clock: str = "scaled:20", broker_kind: str = "auto", **mqtt: Any
+) -> AsyncIterator[tuple[Controller, MqttInterface, Operator, LocalBroker]]:
+    async with LocalBroker(broker_kind) as broker:  # type: ignore[arg-type]
+        async with SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse(clock), seed=2,
+                                            watchdog_ms=0)) as rig:
+            io = ModbusIODevice(ModbusIOConfig(port=rig.port), seed=2)
+            await io.connect()
+            controller = Controller(io, RuntimeConfig(clock=clock))
+            iface = MqttInterface(controller, MqttConfig(
+                port=broker.port, rig_id="test", recordings_dir=tmp_path, **mqtt))
+            loop_task = asyncio.create_task(controller.run())
+            mqtt_task = asyncio.create_task(iface.run())
+            await asyncio.wait_for(iface.connected.wait(), 10)
+            async with aiomqtt.Client("127.0.0.1", broker.port,
+                                      identifier="operator") as client:
+                op = Operator(client)
+                await op.start()
+                await op.wait_for("state")
+                try:
+                    yield controller, iface, op, broker
+                finally:
+                    await op.stop()
+                    controller.stop()
+                    await iface.stop()
+                    mqtt_task.cancel()
+                    await asyncio.gather(loop_task, mqtt_task, return_exceptions=True)
+                    await io.close()
+
+
+SEVEN = [
+    ("knocker", {"a": 30, "tau_s": 3.3, "period_s": 6.67}),
+    ("dither", {"amplitude": 20, "frequency_hz": 0.2, "waveform": "sine"}),
+    ("cr", {"a": 30}),
+    ("backlash_inverse", {"d_plus": 30}),
+    ("lms_fir", {"mu": 0.05}),
+    ("de_fir", {"weights": [5.0, 4.77, -0.76, -3.81]}),
+    ("none", {}),
+]
+
+
+async def test_switch_through_all_compensators_and_back(tmp_path: Path) -> None:
+    async with running_rig(tmp_path) as (controller, _, op, _b):
+        reply = await op.command("stiction", {"id": "s1", "model": "kano",
+                                              "params": {"S": 45, "J": 15}})
+        assert reply["ok"] and isinstance(reply["applied_at_scan"], int)
+        last_scan = reply["applied_at_scan"]
+        for i, (name, params) in enumerate(SEVEN):
+            reply = await op.command("compensator", {"id": f"c{i}", "name": name,
+                                                     "params": params})
+            assert reply == {"id": f"c{i}", "ok": True, "reason": None,
+                             "applied_at_scan": reply["applied_at_scan"]}
+            assert reply["applied_at_scan"] >= last_scan
+            last_scan = reply["applied_at_scan"]
+            state = op.latest["state"]  # published before the reply
+            assert state["compensator"] == {"name": name, "params": params}
+            assert state["stiction"]["model"] == "kano"
+            assert controller.compensator_spec.name == name
+        telemetry = await op.wait_for("telemetry")
+        assert {"scan", "pv_cm", "op_pct", "command_pct", "stem_pct", "quality"} <= set(telemetry)
+        health = await op.wait_for("health")
+        assert health["overruns"] >= 0 and "lateness_p99_ms" in health
+        schema = op.latest["schema"]
+        assert set(schema["compensators"]) >= {n for n, _ in SEVEN}
+        assert "S" in schema["stiction_models"]["kano"]["properties"]
+        assert op.latest["status"] == "online"
+
+
+def _invalid_payloads(rng: random.Random, n: int) -> list[tuple[str, bytes]]:
+    names = ["compensator", "stiction", "setpoint", "pi", "mode", "safe_action", "record", "kpi"]
+    out: list[tuple[str, bytes]] = []
+    makers = [
+        lambda i: ("compensator", b"{not json"),
+        lambda i: ("setpoint", bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 40)))),
+        lambda i: ("pi", b"[1, 2, 3]"),
+        lambda i: ("warp", json.dumps({"id": f"f{i}"}).encode()),
+        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "turbo"}).encode()),
+        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
+                                              "params": {"a": rng.uniform(101, 1e6),
+                                                         "tau_s": 1, "period_s": 5}}).encode()),
+        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
+                                              "params": {"a": "big", "tau_s": 1,
+                                                         "period_s": 5}}).encode()),
+        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "dither",
+                                              "params": {"amplitude": 5,
+                                                         "frequency_hz": 99}}).encode()),
+        lambda i: ("stiction", json.dumps({"id": f"f{i}", "model": "kano",
+                                           "params": {"S": -rng.uniform(0.1, 50),
+                                                      "J": 5}}).encode()),
+        lambda i: ("stiction", json.dumps({"id": f"f{i}", "model": "he",
+                                           "params": {"fs": 5, "fd": 9}}).encode()),
+        lambda i: ("setpoint", json.dumps({"id": f"f{i}",
+                                           "value_cm": rng.choice([-1, 31, 1e9])}).encode()),
+        lambda i: ("setpoint", b'{"id": "n%d", "value_cm": NaN}' % i),
+        lambda i: ("setpoint", json.dumps({"id": f"f{i}", "value_cm": "15"}).encode()),
+        lambda i: ("setpoint", json.dumps({"value_cm": 15}).encode()),
+        lambda i: ("pi", json.dumps({"id": f"f{i}", "kc": rng.choice([0, -4, 1e6])}).encode()),
+        lambda i: ("pi", json.dumps({"id": f"f{i}"}).encode()),
+        lambda i: ("mode", json.dumps({"id": f"f{i}", "mode": "turbo"}).encode()),
+        lambda i: ("mode", json.dumps({"id": f"f{i}", "mode": "manual",
+                                       "output_pct": 120}).encode()),
+        lambda i: ("safe_action", json.dumps({"id": f"f{i}", "action": "safe_output"}).encode()),
+        lambda i: ("record", json.dumps({"id": f"f{i}", "action": "start",
+                                         "file": "../../etc/passwd"}).encode()),
+        lambda i: ("kpi", json.dumps({"id": f"f{i}", "window": 1}).encode()),
+        lambda i: (rng.choice(names), json.dumps({"id": f"f{i}", "extra": 1,
+                                                  "x" * 10: [1] * 5}).encode()),
+        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
+                                              "params": {"a": "x" * 20000}}).encode()),
+    ]
+    for i in range(n):
+        out.append(makers[i % len(makers)](i))
+    rng.shuffle(out)
+    return out
+
+
+async def test_fuzzed_commands_are_all_rejected_and_change_nothing(tmp_path: Path) -> None:
+    rng = random.Random(7)
+    payloads = _invalid_payloads(rng, 2300)
+    # 25 Hz: the scan's fine wait blocks the event loop ~2 ms per period; at 100 Hz that
+    # would make a few thousand sequential publishes slow
+    async with running_rig(tmp_path, clock="scaled:5") as (controller, _, op, _b):
+        before = {k: v for k, v in controller.state().items() if k != "scan"}
+        for topic, body in payloads:
+            await op.client.publish(f"{PREFIX}/cmd/{topic}", body, qos=0)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 60
+        while len(op.all_replies) < len(payloads) and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.3)
+        assert len(op.all_replies) == len(payloads)
+        assert all(r["ok"] is False and r["reason"] for r in op.all_replies)
+        after = {k: v for k, v in controller.state().items() if k != "scan"}
+        assert after == before
+        reasons = " ".join(r["reason"] for r in op.all_replies)
+        for expected in ("malformed JSON", "unknown command", "unknown compensator",
+                         "greater than or equal", "value_cm", "payload too large", "Nyquist",
+                         "|fd| must not exceed fs", "KnockerParams: a: Input should be a valid number"):
+            assert expected in reasons, expected
+        # still works afterwards
+        ok = await op.command("setpoint", {"id": "after", "value_cm": 16.0})
+        assert ok["ok"]
+
+
+async def test_duplicate_ids_are_applied_once(tmp_path: Path) -> None:
+    async with running_rig(tmp_path) as (controller, _, op, _b):
+        first = await op.command("setpoint", {"id": "dup", "value_cm": 16.0})
+        second = await op.command("setpoint", {"id": "dup", "value_cm": 17.0})
+        assert first == second
+        assert controller.setpoint == 16.0
+
+
+async def test_kpi_record_and_read_only(tmp_path: Path) -> None:
+    async with running_rig(tmp_path) as (_, _i, op, _b):
+        rec = await op.command("record", {"id": "r1", "action": "start", "file": "t.csv"})
+        assert rec["ok"] and rec["file"].endswith("t.csv")
+        await asyncio.sleep(0.5)
+        kpi = await op.command("kpi", {"id": "k1", "window": 50})
+        assert kpi["ok"] and kpi["kpi"]["samples"] == 50
+        stop = await op.command("record", {"id": "r2", "action": "stop"})
+        assert stop["ok"] and stop["rows"] > 10
+        assert len((tmp_path / "t.csv").read_text().splitlines()) == stop["rows"] + 1
+    async with running_rig(tmp_path, read_only=True) as (controller, _i, op, _b):
+        reply = await op.command("setpoint", {"id": "ro", "value_cm": 20.0})
+        assert not reply["ok"] and "read-only" in reply["reason"]
+        assert controller.setpoint == 15.0
+
+
+async def test_mqtt5_response_topic_and_correlation_data(tmp_path: Path) -> None:
+    async with running_rig(tmp_path) as (_, iface, op, broker):
+        if not broker.supports_mqtt5:
+            pytest.skip("embedded broker speaks MQTT 3.1.1 only")
+        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="v5op",
+                                  protocol=aiomqtt.ProtocolVersion.V5) as c5:
+            await c5.subscribe("ops/me/answers", qos=1)
+            props = Properties(PacketTypes.PUBLISH)
+            props.ResponseTopic = "ops/me/answers"
+            props.CorrelationData = b"corr-42"
+            await c5.publish(f"{PREFIX}/cmd/setpoint", json.dumps({"id": "v5",
+                                                                   "value_cm": 14.0}),
+                             qos=1, properties=props)
+            async with asyncio.timeout(10):
+                async for m in c5.messages:
+                    assert json.loads(m.payload)["ok"] is True  # type: ignore[arg-type]
+                    assert m.properties is not None
+                    assert m.properties.CorrelationData == b"corr-42"
+                    break
+        body_reply = await op.command("setpoint", {"id": "rt", "value_cm": 15.0,
+                                                   "reply_to": f"{PREFIX}/replies/me"})
+        assert body_reply["ok"]
+        assert op.latest["replies/me"]["id"] == "rt"
+
+
+async def test_embedded_broker_fallback_to_mqtt_311(tmp_path: Path) -> None:
+    async with running_rig(tmp_path, broker_kind="amqtt") as (controller, iface, op, _b):
+        reply = await op.command("setpoint", {"id": "a1", "value_cm": 16.5})
+        assert reply["ok"] and controller.setpoint == 16.5
+        assert iface._protocol == "3.1.1"
+
+
+async def test_broker_killed_and_restarted_mid_run(tmp_path: Path) -> None:
+    async with running_rig(tmp_path, clock="scaled:2", reconnect_min_s=0.1,
+                           reconnect_max_s=0.5) as (controller, iface, op, broker):
+        await asyncio.sleep(1.0)
+        overruns_before = controller.stats.overruns
+        scans_before = controller.scan_count
+        await broker.stop()
+        await asyncio.sleep(2.0)
+        assert controller.scan_count - scans_before >= 15  # kept scanning (10 scans/s)
+        await broker.start()
+        await asyncio.wait_for(iface.connected.wait(), 10)
+        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="op2") as c2:
+            await c2.subscribe(f"{PREFIX}/telemetry")
+            await c2.subscribe(f"{PREFIX}/status")
+            seen: set[str] = set()
+            async with asyncio.timeout(10):
+                async for m in c2.messages:
+                    seen.add(str(m.topic).rsplit("/", 1)[-1])
+                    if {"telemetry", "status"} <= seen:
+                        break
+        assert controller.stats.overruns == overruns_before
+        assert iface.connections >= 2
