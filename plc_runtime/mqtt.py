@@ -44,6 +44,7 @@ from .commands import (
     parse_command,
     schema,
 )
+from .changes import CompensatorChange, StictionChange
 from .runtime import Ack, Controller, ScanSample
 
 log = structlog.get_logger("plc_runtime.mqtt")
@@ -291,6 +292,10 @@ class MqttInterface:
     async def _execute(self, cmd: Any) -> dict[str, Any]:
         c = self.controller
         change = cmd.change()
+        tuning = self.tuner is not None and getattr(self.tuner, "running", False)
+        if tuning and isinstance(change, CompensatorChange | StictionChange):
+            return Ack(cmd.id, False, "a tuning run is active: send cmd/tune_cancel first")\
+                .as_dict()
         if change is not None:
             ack = await c.submit(change, None)
             ack = Ack(cmd.id, ack.ok, ack.reason, ack.applied_at_scan)

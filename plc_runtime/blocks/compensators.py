@@ -178,7 +178,7 @@ class DirectionDetector:
 
     def update(self, u: Array) -> Array:
         prev = self.u_f
-        self.u_f = prev + self.alpha * (u - prev)
+        self.u_f = np.where(self.alpha >= 1.0, u, prev + self.alpha * (u - prev))
         raw = np.sign(self.u_f - prev)
         d = self.direction
         ext = np.where(d > 0, np.maximum(self.extreme, self.u_f),
@@ -367,8 +367,10 @@ class LMSFIR(_FIRBase):
     Params = LMSFIRParams
 
     def __init__(self, dt: float, batch: int = 1, **params: object) -> None:
-        taps = params.get("taps", LMSFIRParams.model_fields["taps"].default)
-        self.taps = int(taps) if isinstance(taps, int | float) else 4
+        taps = np.asarray(params.get("taps", LMSFIRParams.model_fields["taps"].default))
+        if taps.size != 1 and np.ptp(taps) != 0:
+            raise BlockParamError("lms_fir: taps must be the same for the whole batch")
+        self.taps = int(taps.reshape(-1)[0])
         super().__init__(dt, batch, **params)
 
     def _reset(self, u0: Array) -> None:

@@ -18,7 +18,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
-from .params import Array
+from .params import Array, BlockParamError
 from .stiction import StictionModel, StictionParamsBase
 
 
@@ -67,6 +67,12 @@ class Karnopp(StictionModel):
     Params = KarnoppParams
     valve: ClassVar[dict[str, KarnoppValve]] = KARNOPP_SETS
 
+    def __init__(self, batch: int, **params: object) -> None:
+        super().__init__(batch, **params)
+        for name in ("dt_s", "substep_s"):
+            if np.ptp(self.p[name]) != 0.0:
+                raise BlockParamError(f"karnopp: {name} must be the same for the whole batch")
+
     def _stroke(self) -> float:
         v = KARNOPP_SETS[self.params.preset]  # type: ignore[attr-defined]
         return (v.Sa * v.P_max - v.Fi) / v.k
@@ -94,7 +100,7 @@ class Karnopp(StictionModel):
             # stick zone: friction cancels fe up to Fs; beyond, net force fe - Fs*sign(fe)
             a_stick = np.where(breaks, (fe - vp.Fs * np.sign(fe)) / vp.m, 0.0)
             v_slip = (v + h * (fe - slip_f) / vp.m) / (1.0 + h * vp.Fv / vp.m)
-            v = np.where(stick, np.where(breaks, h * a_stick, 0.0), v_slip)
+            v = np.where(stick, np.where(breaks, v + h * a_stick, 0.0), v_slip)
             x = x + h * v
             low = x <= 0.0
             high = x >= stroke

@@ -89,6 +89,11 @@ def batch_params(
         if first is None:
             first = p
     assert first is not None
+    for name in vector_names:
+        if isinstance(getattr(first, name), bool | str) and len(set(arrays[name].tolist())) > 1:
+            raise BlockParamError(
+                f"{model.__name__}: {name!r} must be the same for the whole batch"
+            )
     out: dict[str, Array] = {}
     for name, field_value in first.model_dump().items():
         if isinstance(field_value, bool | str) or field_value is None:

@@ -122,11 +122,14 @@ class Kano(StictionModel):
     Params = KanoParams
 
     def _reset(self, u: Array, y: Array) -> None:
+        # At rest after moving in direction d the stem sits at u_s - d(S-J)/2: place the stop
+        # point u_s consistently with the given stem position, so that neither break-away can
+        # move the stem against the command (a continued move resumes from y, a reversal needs S).
         self.u_prev = u
         self.du_prev = np.zeros(self.batch)
-        self.u_s = u.copy()
+        self.d = self.p["d0"].copy()
+        self.u_s = y + self.d * (self.p["S"] - self.p["J"]) / 2.0
         self.stuck = np.ones(self.batch, dtype=bool)
-        self.d = np.full(self.batch, float(self.params.d0))  # type: ignore[attr-defined]
         self.y = y
 
     def _step(self, u: Array) -> None:
@@ -177,11 +180,19 @@ class He(StictionModel):
 
     A residual force ``u_r`` accumulates input changes while stuck; the valve slips when
     ``|u_r + du| > fs`` and then lags the input by ``fd``. Slow ramps (du < J per sample) give the
-    published staircase of about-J jumps.
+    published staircase of about-J jumps. ``eps`` has no effect: the accumulator needs none.
     """
 
     name = "he"
     Params = HeParams
+
+    def reset(self, u0: Array, y0: Array | None = None) -> None:
+        """With ``ur0`` = ±fd (the residual right after a slip) and no ``y0`` the stem starts
+        where that slip left it, ``u0 - ur0``; with ``ur0 = 0`` (default) at ``u0``."""
+        if y0 is None:
+            u = np.clip(as_batch(u0, self.batch, "u0"), 0.0, 100.0)
+            y0 = u - self.p["ur0"]
+        super().reset(u0, y0)
 
     def _reset(self, u: Array, y: Array) -> None:
         self.u_prev = u
@@ -198,9 +209,10 @@ class He(StictionModel):
         self.u_prev = u
 
     def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+        # the residual a slip in that direction leaves: sign(cum)*fd (with fd < 0: overshoot)
         fd = self.p["fd"]
         self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
-        self.u_r = np.where(lo, -np.abs(fd), np.where(hi, np.abs(fd), self.u_r))
+        self.u_r = np.where(lo, -fd, np.where(hi, fd, self.u_r))
 
 
 class ChoudhuryParams(StictionParamsBase):
@@ -229,6 +241,7 @@ class Choudhury(StictionModel):
         self.s_prev = np.zeros(self.batch)
         self.stuck = np.ones(self.batch, dtype=bool)
         self.x_ss = u.copy()
+        self.at_bound = np.zeros(self.batch, dtype=bool)
         self.y = y
 
     def _step(self, x: Array) -> None:
@@ -247,7 +260,9 @@ class Choudhury(StictionModel):
             self.x_ss = np.where(~same & ~self.stuck, self.x_prev, self.x_ss)
             slip_changed = (s != 0.0) & big_move
             slip = np.where(same, slip_same, slip_changed)
-        slip = slip & (s != 0.0)
+        # resting at a travel bound (saturate_to_bound): leaving it is a reversal and costs S
+        slip = np.where(self.at_bound, np.abs(x - self.x_ss) > S, slip) & (s != 0.0)
+        self.at_bound = self.at_bound & ~slip
         self.y = np.where(slip, x - s * (S - J) / 2.0, self.y)
         self.stuck = ~slip
         self.s_prev = s
@@ -259,6 +274,7 @@ class Choudhury(StictionModel):
         self.y = np.where(at, bound, self.y)
         self.x_ss = np.where(at, bound, self.x_ss)
         self.stuck = self.stuck | at
+        self.at_bound = self.at_bound | at
 
 
 class TwoLayerParams(StictionParamsBase):
@@ -307,7 +323,7 @@ class TwoLayer(StictionModel):
         self.u_prev = u
 
     def _rest_at_bound(self, lo: Array, hi: Array) -> None:
-        fd = np.abs(self.p["fd"])
+        fd = self.p["fd"]
         at = lo | hi
         self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
         self.u_r = np.where(lo, -fd, np.where(hi, fd, self.u_r))
