@@ -79,7 +79,7 @@ class ModuleStatus(enum.IntFlag):
     INPUT_UNDERRANGE = 1 << 3  # input below 3.6 mA: NE43 failure signal, open loop
     INPUT_OVERRANGE = 1 << 4  # input above 21 mA: NE43 failure signal, short circuit
     INPUT_WIRE_BREAK = 1 << 5  # input below 1 mA: no loop current (open circuit)
-    SIMULATED_FAULT = 1 << 15  # simulator only: a fault is being injected
+    SIMULATED_FAULT = 1 << 8  # simulator only: a fault is being injected
 
 
 class MilliAmps(NamedTuple):
