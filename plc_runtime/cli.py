@@ -3,20 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
-
-from .logging_setup import configure_logging
-from .recorder import Recorder
-from .runtime import BlockSpec, Controller, RuntimeConfig
-from .scheduler import ClockMode
+from .runtime import BlockSpec
 
 
 def parse_value(raw: str) -> Any:
@@ -83,30 +76,90 @@ def build_parser() -> argparse.ArgumentParser:
                      help="compensator, e.g. knocker:a=30,tau_s=3.3,period_s=6.67")
     run.add_argument("--record", type=Path, help="record every scan to this CSV file")
     run.add_argument("--json", action="store_true", help="print the final report as JSON")
-    run.add_argument("--log-level", default="info")
+    run.add_argument("--log-level", default=None, help="debug | info | warning | error")
+    run.add_argument("--config", type=Path, help="service configuration (TOML)")
+    run.add_argument("--mqtt", type=parse_hostport, metavar="HOST:PORT",
+                     help="connect to this MQTT broker (commands, telemetry)")
+    run.add_argument("--rig-id", help="MQTT rig id (topics tankrig/<rig-id>/...)")
+    run.add_argument("--hmi-port", type=int, help="serve the browser HMI on this port")
+    check = sub.add_parser("check-config", help="validate a configuration file and print it")
+    check.add_argument("file", type=Path)
+    from .tune_cli import add_tune_parser
+
+    add_tune_parser(sub)
+    demo = sub.add_parser("demo", help="the whole rig on this machine: slave, broker, "
+                          "controller, an operator switching compensators over MQTT")
+    demo.add_argument("--quick", action="store_true", help="a short run (under a minute)")
+    demo.add_argument("--out", type=Path, default=Path("demo-output"), help="output folder")
+    demo.add_argument("--speed", type=float, default=None, help="simulated s per wall s")
+    demo.add_argument("--hmi-port", type=int, default=8080, help="HMI port (0: no HMI)")
     return parser
 
 
-async def _run(args: argparse.Namespace) -> dict[str, Any]:
-    ClockMode.parse(args.clock)
-    config = RuntimeConfig(period_s=args.period, clock=args.clock, setpoint_cm=args.setpoint,
-                           stiction=args.stiction, compensator=args.compensator)
-    host, port = args.modbus
-    io = ModbusIODevice(ModbusIOConfig(host=host, port=port))
-    recorder = Recorder(args.record) if args.record else None
-    controller = Controller(io, config, recorder)
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, controller.stop)
-    await io.connect()
-    scans = None if args.duration is None else round(args.duration / args.period)
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """Command-line values that override the file (only those given)."""
+    runtime: dict[str, Any] = {}
+    defaults = {"clock": "realtime", "period": 0.2, "setpoint": 15.0}
+    for arg, key in (("clock", "clock"), ("period", "period_s"), ("setpoint", "setpoint_cm")):
+        value = getattr(args, arg)
+        if value != defaults[arg] or args.config is None:
+            runtime[key] = value
+    for arg in ("stiction", "compensator"):
+        spec = getattr(args, arg)
+        if spec.name != "none" or args.config is None:
+            runtime[arg] = spec.model_dump()
+    out: dict[str, Any] = {}
+    if runtime:
+        out["runtime"] = runtime
+    if args.modbus != ("127.0.0.1", 5020) or args.config is None:
+        out["modbus"] = {"host": args.modbus[0], "port": args.modbus[1]}
+    mqtt: dict[str, Any] = {}
+    if args.mqtt is not None:
+        mqtt.update(enabled=True, host=args.mqtt[0], port=args.mqtt[1])
+    if args.rig_id is not None:
+        mqtt["rig_id"] = args.rig_id
+    if mqtt:
+        out["mqtt"] = mqtt
+    if args.hmi_port is not None:
+        out["hmi"] = {"enabled": True, "port": args.hmi_port}
+    if args.record is not None:
+        out["recording"] = {"path": str(args.record)}
+    if args.log_level is not None:
+        out["logging"] = {"level": args.log_level}
+    return out
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .config import ConfigError, load_config
+    from .service import run_service
+
     try:
-        await controller.run(scans)
-    finally:
-        await controller.shutdown()
-        await io.close()
-    return {"state": controller.state(), "health": controller.health(),
-            "kpi": controller.kpi(), "record": str(args.record) if args.record else None}
+        config = load_config(args.config, **_overrides(args))
+    except ConfigError as exc:
+        for line in exc.errors:
+            print(f"plc-runtime: config error: {line}", file=sys.stderr)
+        return 2
+    scans = None if args.duration is None else round(args.duration / config.runtime.period_s)
+    report = run_service(config, scans)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_report(report)
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from .config import ConfigError, effective_config_json, load_config
+
+    try:
+        config = load_config(args.file)
+    except ConfigError as exc:
+        print(f"{args.file}: {len(exc.errors)} error(s)", file=sys.stderr)
+        for line in exc.errors:
+            print(f"  {line}", file=sys.stderr)
+        return 1
+    print(effective_config_json(config))
+    return 0
 
 
 def _print_report(report: dict[str, Any]) -> None:
@@ -125,17 +178,28 @@ def _print_report(report: dict[str, Any]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    configure_logging(args.log_level)
+    if args.command == "run":
+        return _cmd_run(args)
+    if args.command == "check-config":
+        return _cmd_check(args)
+    if args.command == "tune":
+        from .tune_cli import run_tune
+
+        return run_tune(args)
+    if args.command == "demo":
+        return _cmd_demo(args)
+    return 2
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The demo needs the simulated rig: the one place plc_runtime loads sim_rig, lazily, so the
+    production service never imports the simulator."""
     try:
-        report = asyncio.run(_run(args))
-    except ValueError as exc:
-        print(f"plc-runtime: error: {exc}", file=sys.stderr)
+        from sim_rig.rig_demo import run_demo
+    except ImportError as exc:  # pragma: no cover - sim_rig ships with this package
+        print(f"plc-runtime demo needs the simulated rig (sim_rig): {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_report(report)
-    return 0
+    return run_demo(args)
 
 
 if __name__ == "__main__":

@@ -108,6 +108,7 @@ class Recording:
     command: NDArray[np.float64]
     stem: NDArray[np.float64]
     quality: list[str]
+    compensator: list[str]
 
     @property
     def error(self) -> NDArray[np.float64]:
@@ -133,4 +134,5 @@ def read_recording(path: Path | str) -> Recording:
         return np.array([float(r[col[name]]) for r in rows])
 
     return Recording(num("time_s"), num("sp_cm"), num("pv_cm"), num("op_pct"),
-                     num("command_pct"), num("stem_pct"), [r[col["quality"]] for r in rows])
+                     num("command_pct"), num("stem_pct"), [r[col["quality"]] for r in rows],
+                     [r[col["compensator"]] for r in rows])

@@ -28,12 +28,12 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 import structlog
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.signal_check import Quality, Reading
 
 from . import metrics as M
-from .blocks import PIController
+from .blocks import PIController, make_compensator, make_stiction
 from .blocks.pi import PIParams
 from .changes import (
     ChangeRejected,
@@ -92,6 +92,25 @@ class RuntimeConfig(BaseModel):
     @property
     def clock_mode(self) -> ClockMode:
         return ClockMode.parse(self.clock)
+
+    @model_validator(mode="after")
+    def _blocks_build(self) -> RuntimeConfig:
+        """Reject bad clocks and block parameters when the configuration is read."""
+        errors = []
+        checks: list[tuple[str, Callable[[], object]]] = [
+            ("clock", lambda: ClockMode.parse(self.clock)),
+            ("stiction", lambda: make_stiction(self.stiction.name, 1, **self.stiction.params)),
+            ("compensator", lambda: make_compensator(self.compensator.name, self.period_s, 1,
+                                                     **self.compensator.params)),
+        ]
+        for name, check in checks:
+            try:
+                check()
+            except ValueError as exc:
+                errors.append(f"{name}: {exc}")
+        if errors:
+            raise ValueError("; ".join(errors))
+        return self
 
 
 @dataclass(frozen=True)

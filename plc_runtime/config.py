@@ -1,0 +1,124 @@
+"""The service configuration: one TOML file, validated by pydantic-settings, with environment
+overrides. Every default is documented in ``deploy/config.example.toml``.
+
+Sources, highest priority first: values given on the command line, environment variables
+``TANKRIG_<SECTION>__<KEY>`` (e.g. ``TANKRIG_MQTT__PASSWORD``, ``TANKRIG_RUNTIME__SETPOINT_CM``;
+JSON for tables), the TOML file, the defaults. Unknown keys are errors in every section.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+from drivers.modbus_io import ModbusIOConfig
+
+from .mqtt import MqttConfig
+from .realtime import RealtimeOptions
+from .runtime import RuntimeConfig
+
+
+class LoggingConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    format: Literal["auto", "json", "console"] = Field(
+        "auto", description="auto: console on a terminal, JSON lines otherwise (journald)")
+
+
+class RecordingConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    path: Path | None = Field(None, description="record every scan from start-up (CSV)")
+    max_bytes: int = Field(50_000_000, ge=0, description="rotate past this size (0: never)")
+    backups: int = Field(5, ge=0, le=1000, description="rotated files kept")
+
+
+class HmiConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = Field(8080, ge=1, le=65535)
+
+
+class MqttSection(MqttConfig):
+    enabled: bool = Field(False, description="connect to the broker (commands and telemetry)")
+
+
+class ServiceConfig(BaseSettings):
+    model_config = SettingsConfigDict(
+        env_prefix="TANKRIG_", env_nested_delimiter="__", extra="forbid", frozen=True,
+        nested_model_default_partial_update=True,
+    )
+
+    runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
+    modbus: ModbusIOConfig = Field(default_factory=ModbusIOConfig)
+    mqtt: MqttSection = Field(default_factory=MqttSection)
+    hmi: HmiConfig = Field(default_factory=HmiConfig)
+    logging: LoggingConfig = Field(default_factory=LoggingConfig)
+    recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    realtime: RealtimeOptions = Field(default_factory=RealtimeOptions)
+
+    @classmethod
+    def settings_customise_sources(
+        cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: tuple[PydanticBaseSettingsSource, ...] = (init_settings, env_settings)
+        if _TOML_FILE is not None:
+            sources += (TomlConfigSettingsSource(settings_cls, toml_file=_TOML_FILE),)
+        return sources
+
+
+_TOML_FILE: Path | None = None
+
+
+class ConfigError(ValueError):
+    def __init__(self, errors: list[str]) -> None:
+        super().__init__("\n".join(errors))
+        self.errors = errors
+
+
+def load_config(path: Path | str | None = None, **overrides: Any) -> ServiceConfig:
+    """Load and validate; raises :class:`ConfigError` listing every problem."""
+    global _TOML_FILE
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError([f"{p}: no such file"])
+        try:
+            import tomllib
+
+            tomllib.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError([f"{p}: {exc}"]) from None
+        _TOML_FILE = p
+    try:
+        return ServiceConfig(**overrides)
+    except ValidationError as exc:
+        errors = []
+        for e in exc.errors():
+            loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+            msg = e["msg"]
+            if e["type"] == "extra_forbidden":
+                msg = "unknown key"
+            errors.append(f"{loc}: {msg}")
+        raise ConfigError(errors) from None
+    finally:
+        _TOML_FILE = None
+
+
+def effective_config_json(config: ServiceConfig) -> str:
+    """The effective configuration as JSON (secrets masked)."""
+    data = config.model_dump(mode="json")
+    if data["mqtt"].get("password"):
+        data["mqtt"]["password"] = "***"
+    return json.dumps(data, indent=2, sort_keys=False)

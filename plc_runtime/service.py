@@ -1,0 +1,128 @@
+"""The service: controller + Modbus driver + optional MQTT, HMI and recording, under systemd.
+
+Start-up: logging, soft-real-time options (each applied or refused with a log line), one connect
+attempt to the I/O device (on failure the driver keeps reconnecting and the loop starts in its
+safe state), then the scan loop; ``READY=1`` is sent after the first scan, i.e. once the I/O
+device answered or the safe state is in force. ``WATCHDOG=1`` is sent from the scan loop only.
+
+SIGTERM / SIGINT: the current scan finishes, the output is driven to ``shutdown_output_pct``,
+the recording is flushed, ``offline`` is published, and the process exits 0 (well within 2 s).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+from dataclasses import dataclass, field
+from typing import Any
+
+import structlog
+
+from drivers.modbus_io import ModbusIODevice
+
+from .config import ServiceConfig
+from .logging_setup import configure_logging
+from .mqtt import MqttInterface
+from .realtime import GcPolicy, apply_realtime
+from .recorder import Recorder
+from .runtime import Controller, ScanSample
+from .systemd import Notifier
+
+log = structlog.get_logger("plc_runtime.service")
+
+
+@dataclass
+class Service:
+    config: ServiceConfig
+    notifier: Notifier = field(default_factory=Notifier)
+    controller: Controller | None = None
+    mqtt: MqttInterface | None = None
+    hmi: Any = None
+    scans: int | None = None  # stop after this many scans (None: until a signal)
+    _stop: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self.controller is not None:
+            self.controller.stop()
+
+    def _on_scan(self, sample: ScanSample) -> None:
+        if sample.scan == 0:
+            state = "safe state (I/O device not answering)" if sample.quality != "good" else \
+                "scanning"
+            self.notifier.ready(f"{state}; period {self.config.runtime.period_s} s")
+        self.notifier.pet()
+
+    async def run(self) -> dict[str, Any]:
+        cfg = self.config
+        applied = apply_realtime(cfg.realtime)
+        for line in applied:
+            log.info("soft real-time", result=line)
+        io = ModbusIODevice(cfg.modbus)
+        rec = cfg.recording
+        recorder = Recorder(rec.path, rec.max_bytes, rec.backups) if rec.path else None
+        controller = Controller(io, cfg.runtime, recorder)
+        self.controller = controller
+        controller.listeners.append(self._on_scan)
+        gc_policy = GcPolicy(cfg.realtime)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, self.stop)
+        tasks: list[asyncio.Task[Any]] = []
+        if cfg.mqtt.enabled:
+            mqtt_cfg = cfg.mqtt.model_dump(exclude={"enabled"})
+            from .mqtt import MqttConfig
+            from .tuning_service import TuningManager
+
+            self.mqtt = MqttInterface(controller, MqttConfig(**mqtt_cfg))
+            self.mqtt.tuner = TuningManager(controller, self.mqtt.config.recordings_dir)
+            tasks.append(asyncio.create_task(self.mqtt.run(), name="mqtt"))
+        if cfg.hmi.enabled:
+            self.hmi = await self._start_hmi()
+        connected = await io.connect()
+        log.info("I/O device", host=cfg.modbus.host, port=cfg.modbus.port,
+                 connected=connected, clock=cfg.runtime.clock)
+        gc_policy.after_startup()
+        try:
+            await controller.run(self.scans)
+        finally:
+            gc_policy.restore()
+            self.notifier.stopping()
+            await controller.shutdown()
+            if self.mqtt is not None:
+                await self.mqtt.stop()
+            if self.hmi is not None:
+                with contextlib.suppress(Exception):
+                    await self.hmi.stop()
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            await io.close()
+            self.notifier.close()
+            log.info("stopped", scans=controller.scan_count)
+        return {"state": controller.state(), "health": controller.health(),
+                "kpi": controller.kpi(),
+                "record": str(rec.path) if rec.path else None}
+
+    async def _start_hmi(self) -> Any:
+        from .hmi import HmiServer  # the HMI is optional
+
+        cfg = self.config
+        mqtt_cfg = cfg.mqtt.model_dump(exclude={"enabled"})
+        from .mqtt import MqttConfig
+
+        server = HmiServer(MqttConfig(**mqtt_cfg), cfg.hmi.host, cfg.hmi.port)
+        await server.start()
+        log.info("HMI", url=server.url)
+        return server
+
+
+def run_service(config: ServiceConfig, scans: int | None = None) -> dict[str, Any]:
+    fmt = config.logging.format
+    configure_logging(config.logging.level, json=None if fmt == "auto" else fmt == "json")
+    from .realtime import run as rt_run
+
+    service = Service(config, scans=scans)
+    result: dict[str, Any] = rt_run(service.run(), config.realtime)
+    return result

@@ -1,0 +1,115 @@
+"""``plc-runtime tune``: tune a compensator by differential evolution on the live loop."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
+
+from .logging_setup import configure_logging
+from .runtime import BlockSpec, Controller, RuntimeConfig
+from .tuning import OnlineTuner, TuningConfig, TuningProgress, plot_convergence, run_paced
+
+
+def add_tune_parser(sub: Any) -> None:
+    from .cli import parse_block, parse_hostport
+
+    p: argparse.ArgumentParser = sub.add_parser(
+        "tune", help="tune a compensator online by DE on the live loop (thesis 8.3)")
+    p.add_argument("--modbus", type=parse_hostport, default=("127.0.0.1", 5020),
+                   metavar="HOST:PORT")
+    p.add_argument("--clock", default="realtime", help="realtime | scaled:N | lockstep")
+    p.add_argument("--period", type=float, default=0.2)
+    p.add_argument("--setpoint", type=float, default=15.0)
+    p.add_argument("--stiction", type=parse_block, default=BlockSpec(), metavar="NAME:k=v,...",
+                   help="soft stiction to inject first, e.g. kano:S=45,J=15")
+    p.add_argument("--settle-s", type=float, default=0.0,
+                   help="simulated seconds to run before tuning (let a limit cycle settle)")
+    p.add_argument("--compensator", default="de_fir",
+                   help="de_fir | knocker | dither | cr | backlash_inverse")
+    p.add_argument("--taps", type=int, default=4)
+    p.add_argument("--bounds", default="-5,5", help="de_fir weight bounds LO,HI")
+    p.add_argument("--population", type=int, default=20)
+    p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--F", type=float, default=0.5, help="DE mutation")
+    p.add_argument("--CR", type=float, default=0.5, help="DE crossover")
+    p.add_argument("--window", type=int, default=1000, help="scans scored per candidate")
+    p.add_argument("--settle-scans", type=int, default=500, help="scans before scoring")
+    p.add_argument("--max-error-cm", type=float, default=10.0, help="safety envelope |SP-PV|")
+    p.add_argument("--max-stem-travel", type=float, default=10_000.0,
+                   help="safety envelope: stem travel per window, %%")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("tuning-output"))
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--log-level", default="warning")
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
+    try:
+        lo, hi = (float(x) for x in args.bounds.split(","))
+        config = TuningConfig(
+            compensator=args.compensator, taps=args.taps, weight_bounds=(lo, hi),
+            population=args.population, generations=args.generations, F=args.F, CR=args.CR,
+            seed=args.seed, window_scans=args.window, settle_scans=args.settle_scans,
+            max_error_cm=args.max_error_cm, max_stem_travel_pct=args.max_stem_travel)
+        runtime = RuntimeConfig(period_s=args.period, clock=args.clock,
+                                setpoint_cm=args.setpoint, stiction=args.stiction)
+    except ValueError as exc:
+        print(f"plc-runtime tune: error: {exc}", file=sys.stderr)
+        return 2
+    result = asyncio.run(_tune(args, runtime, config))
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(f"status {result.get('status')}: best {result.get('best_params')} score "
+              f"{result.get('best_score')} after {result.get('evaluations')} evaluations; "
+              f"variance reduction {result.get('variance_reduction_pct')} %")
+        print(f"history: {result['history_file']}, convergence plot: {result['plot_file']}")
+    return 0 if result.get("status") == "done" else 1
+
+
+async def _tune(args: argparse.Namespace, runtime: RuntimeConfig, config: TuningConfig
+                ) -> dict[str, Any]:
+    host, port = args.modbus
+    io = ModbusIODevice(ModbusIOConfig(host=host, port=port))
+    await io.connect()
+    controller = Controller(io, runtime)
+    lockstep = runtime.clock_mode.kind == "lockstep"
+
+    def show(p: TuningProgress) -> None:
+        if not args.json and sys.stderr.isatty():
+            d = p.as_dict()
+            sys.stderr.write(f"\r{d.get('event')}: gen {d.get('generation')} "
+                             f"eval {d.get('evaluations')}/{d.get('total')} best "
+                             f"{d.get('best_score')} eta {d.get('eta_wall_s')} s     ")
+
+    tuner = OnlineTuner(controller, config, on_progress=show)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, tuner.cancel)
+    try:
+        if args.settle_s > 0:
+            await controller.run(round(args.settle_s / runtime.period_s))
+        if lockstep:
+            outcome = await run_paced(controller, tuner)
+        else:
+            task = asyncio.create_task(controller.run())
+            outcome = await tuner.run()
+            controller.stop()
+            await task
+    finally:
+        await controller.shutdown()
+        await io.close()
+    args.out.mkdir(parents=True, exist_ok=True)
+    history = outcome.save_json(args.out / "tuning.json")
+    plot = plot_convergence(outcome, args.out / "convergence.png")
+    result = outcome.as_dict()
+    result.update(history_file=str(history), plot_file=str(plot))
+    return result
