@@ -101,6 +101,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--tune", choices=["de"], help="tune the compensator's parameters by DE")
     p.add_argument("--population", type=int, default=20)
     p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--recording", type=Path,
+                   help="compute the metrics of the last --window scans of a recording instead")
+    p.add_argument("--reference", type=Path,
+                   help="with --recording: the uncompensated recording (for ISE%%, Var%%, max_e%%)")
+    p.add_argument("--healthy", type=Path,
+                   help="with --recording: the no-stiction recording (for E%%)")
     p.add_argument("--fir-bound", type=float, default=None,
                    help="DE-FIR weight bound (default 5: [-5, 5])")
     add_loop_options(p)
@@ -108,6 +114,8 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
+        if args.recording is not None:
+            return _run_recording(args)
         settings = settings_from(args)
         if args.table:
             return _run_table(args, settings)
@@ -212,6 +220,34 @@ def _table_markdown(results: list[StudyResult], settings: StudySettings, elapsed
     )
     return (head + table_7_9(results) + "\n## Table 7.10 ranking, Kano model (ours (thesis))\n\n"
             + table_7_10(results) + "\n")
+
+
+def _recording_metrics(path: Path, window: int) -> dict[str, Any]:
+    from plc_runtime import metrics as M
+    from plc_runtime.recorder import read_recording
+
+    rec = read_recording(path)
+    good = [i for i, q in enumerate(rec.quality) if q == "good"][-window:]
+    if len(good) < 2:
+        raise ValueError(f"{path}: fewer than 2 good-quality scans")
+    return M.window_metrics(rec.error[good], rec.command[good], rec.stem[good])
+
+
+def _run_recording(args: argparse.Namespace) -> int:
+    from plc_runtime import metrics as M
+
+    m = _recording_metrics(args.recording, args.window)
+    payload: dict[str, Any] = {"recording": str(args.recording), "window": args.window,
+                               "metrics": {k: float(v) for k, v in m.items()}}
+    if args.reference is not None and args.healthy is not None:
+        ref = _recording_metrics(args.reference, args.window)
+        healthy = _recording_metrics(args.healthy, args.window)
+        payload["table_7_9"] = {k: float(v) for k, v in
+                                M.thesis_percentages(m, ref, healthy).items()}
+    lines = [f"{k}: {v:.6g}" for k, v in payload["metrics"].items()]
+    lines += [f"{k}: {v:.1f}" for k, v in payload.get("table_7_9", {}).items()]
+    _emit(args, payload, "\n".join(lines))
+    return 0
 
 
 def _run_tune(args: argparse.Namespace, settings: StudySettings) -> int:
