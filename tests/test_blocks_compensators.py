@@ -396,6 +396,19 @@ class TestFIR:
         # Parameters may be scalars or arrays of shape (batch,): taps = numpy 8 must give 8 taps.
         comp = make_compensator("lms_fir", dt=0.2, batch=2, taps=taps)
         assert comp.w.shape == (2, 8)
+        # and behaves exactly like the plain int
+        ref = make_compensator("lms_fir", dt=0.2, batch=2, taps=8)
+        for c in (comp, ref):
+            c.reset(np.array([30.0, 60.0]))
+        for k in range(20):
+            u = np.array([30.0 + k, 60.0 - 0.5 * k])
+            e = np.array([1.0, -2.0])
+            assert np.array_equal(comp.step(u, e), ref.step(u, e))
+
+    def test_lms_fir_taps_must_be_the_same_for_the_batch(self) -> None:
+        # taps sets the shape of the weight matrix: differing values are rejected
+        with pytest.raises(BlockParamError, match="taps"):
+            make_compensator("lms_fir", dt=0.2, batch=2, taps=np.array([4, 8]))
 
 
 # --------------------------------------------------------------------------------------------

@@ -106,7 +106,8 @@ ELEMENT_PARAMS: dict[str, Any] = {
     "two_layer": he_bands().flatmap(
         lambda b: st.fixed_dictionaries({"eps": pct(0.0, 1.0)}).map(lambda d, b=b: {**b, **d})
     ),
-    "karnopp": st.just({}),
+    # dv_factor may differ per element (dt_s and substep_s set the shared sub-step loop)
+    "karnopp": st.fixed_dictionaries({"dv_factor": st.sampled_from([1.0, 2.0, 5.0])}),
 }
 
 BATCH_FLAGS: dict[str, Any] = {
@@ -124,7 +125,6 @@ BATCH_FLAGS: dict[str, Any] = {
         {
             "preset": st.sampled_from(["kayihan_doyle_2000", "marques_2020"]),
             "substep_s": st.sampled_from([1e-3, 2e-3]),
-            "dv_factor": st.sampled_from([1.0, 2.0, 5.0]),
         }
     ),
 }
@@ -225,29 +225,35 @@ def test_karnopp_properties(case) -> None:
     _stiction_props("karnopp", case)
 
 
-def _direction_case(name: str):
+def _direction_case(name: str, given_stem: bool = False):
     @st.composite
     def case(draw: st.DrawFn):
         el = draw(ELEMENT_PARAMS[name])
-        el.pop("ur0", None)  # He: start with u_r = 0, consistent with the bumpless y0 = u0
         flags = draw(BATCH_FLAGS[name])
         n = draw(st.integers(2, 40))
-        u0 = draw(st.floats(0.0, 100.0))
+        # He with ur0 != 0 starts the stem at u0 - ur0, and a Kano stem may be given anywhere in
+        # its stuck band u0 +- (S+J)/2: off the travel bounds, or saturate_to_bound would (as
+        # documented) drive a stem that is off the bound to it while the input stays at 0/100 %.
+        off_bound = given_stem or el.get("ur0", 0.0) != 0.0
+        u0 = draw(st.floats(0.0, 100.0, exclude_min=off_bound, exclude_max=off_bound))
+        y0 = None
+        if given_stem:  # Kano: stem within the stuck band (not on its edge: the tests are strict)
+            y0 = u0 + draw(st.floats(-0.9, 0.9)) * (el["S"] + el["J"]) / 2.0
         if draw(st.booleans()):
             seq = draw(sequences(n, -20.0, 120.0))
         else:  # a random walk that starts at the reset point
             steps = draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n))
             seq = list(u0 + np.cumsum(steps))
-        return el, flags, u0, seq
+        return el, flags, u0, y0, seq
 
     return case()
 
 
 def _direction(name: str, case) -> None:
     """The stem never moves against the clamped command and never moves while it is constant."""
-    el, flags, u0, seq = case
+    el, flags, u0, y0, seq = case
     valve = make_stiction(name, batch=1, **el, **flags)
-    valve.reset(np.array([u0]))
+    valve.reset(np.array([u0]), None if y0 is None else np.array([y0]))
     u_prev, y_prev = min(max(u0, 0.0), 100.0), float(valve.position[0])
     for k, u in enumerate(seq):
         y = float(valve.step(np.array([u]))[0])
@@ -262,6 +268,12 @@ def _direction(name: str, case) -> None:
 @DIRECTION
 @given(_direction_case("kano"))
 def test_kano_never_moves_against_command(case) -> None:
+    _direction("kano", case)
+
+
+@DIRECTION
+@given(_direction_case("kano", given_stem=True))
+def test_kano_never_moves_against_command_from_a_given_stem(case) -> None:
     _direction("kano", case)
 
 
@@ -545,11 +557,19 @@ def test_kano_per_element_d0() -> None:
     # S = 6, J = 2, reset(50), opening by 1 per sample: d0 = -1 needs u - 50 > S (stuck at 50 for
     # 51, 52, 53), d0 = +1 needs u - 50 > J: 53 -> 53 - 2 = 51. Element i of the batch must behave
     # like a single valve with d0[i].
-    # (published initial state: stopped at u_s = 50, y0 = 50 - d0*(S-J)/2 = 52 / 48)
+    # Published initial state: stopped at u_s = 50, y0 = 50 - d0*(S-J)/2 = 52 / 48, i.e.
+    # reset(u0, y0) with u_s = y0 + d0*(S-J)/2 = 50 for both elements. (Given the stem, d0 alone
+    # changes nothing: the stuck band is y0 +- (S+J)/2 either way; it is the published y0 that
+    # depends on d0.)
     valve = make_stiction("kano", batch=2, S=6.0, J=2.0, d0=np.array([-1, 1]))
     valve.reset(np.array([50.0, 50.0]), np.array([52.0, 48.0]))
     out = np.array([valve.step(np.array([u, u])) for u in (51.0, 52.0, 53.0)]).T
     assert out.tolist() == [[52.0, 52.0, 52.0], [48.0, 48.0, 51.0]]
+    for i, d0 in enumerate((-1, 1)):
+        single = make_stiction("kano", batch=1, S=6.0, J=2.0, d0=d0)
+        single.reset(np.array([50.0]), np.array([50.0 - d0 * 2.0]))
+        ref = [float(single.step(np.array([u]))[0]) for u in (51.0, 52.0, 53.0)]
+        assert out[i].tolist() == ref
 
 
 def test_karnopp_per_element_numeric_parameters() -> None:
@@ -561,9 +581,15 @@ def test_karnopp_per_element_numeric_parameters() -> None:
 
     with pytest.raises(BlockParamError, match="same for the whole batch"):
         make_stiction("karnopp", batch=2, dt_s=np.array([0.2, 0.1]))
-    params = {"dv_factor": np.array([2.0, 5.0])}
+    with pytest.raises(BlockParamError, match="same for the whole batch"):
+        make_stiction("karnopp", batch=2, substep_s=np.array([2e-4, 1e-4]))
+    # the same value given as an array is accepted and equals the scalar
     u0 = np.array([50.0, 50.0])
     seqs = np.array([[90.0, 90.0, 60.0]] * 2)
+    same = make_stiction("karnopp", batch=2, dt_s=np.array([0.2, 0.2]), substep_s=np.full(2, 1e-3))
+    scalar = make_stiction("karnopp", batch=2, dt_s=0.2, substep_s=1e-3)
+    assert np.array_equal(run_valve(same, u0, seqs), run_valve(scalar, u0, seqs))
+    params = {"dv_factor": np.array([2.0, 5.0])}
     out = run_valve(make_stiction("karnopp", batch=2, **params), u0, seqs)
     for i in range(2):
         single = make_stiction("karnopp", batch=1, **{k: float(v[i]) for k, v in params.items()})
@@ -571,20 +597,45 @@ def test_karnopp_per_element_numeric_parameters() -> None:
         assert np.array_equal(out[i], ref[0]), (i, out[i], ref[0])
 
 
-def test_batch_flags_given_per_element_are_honoured_or_rejected() -> None:
-    # Non-numeric fields "must be the same for the whole batch" (params.batch_params): an array
-    # of differing flags must either raise BlockParamError or give the per-element behaviour,
-    # never silently apply element 0's flag to the whole batch.
-    # Choudhury S = 6, J = 2 from reset(40): prime 41..50, pause at 50, then 51, 52, 53:
-    # revised restarts at 53 (-> 51), original_2005 stays at 48 (needs > S).
+@pytest.mark.parametrize(
+    ("kind", "name", "params", "flag", "values"),
+    [
+        ("stiction", "choudhury", {"S": 6.0, "J": 2.0}, "original_2005", [False, True]),
+        ("stiction", "kano", {"S": 6.0, "J": 2.0}, "saturate_to_bound", [True, False]),
+        ("stiction", "karnopp", {}, "preset", ["kayihan_doyle_2000", "marques_2020"]),
+        (
+            "compensator",
+            "dither",
+            {"amplitude": 1.0, "frequency_hz": 0.5},
+            "waveform",
+            ["pulse", "sine"],
+        ),
+    ],
+)
+def test_batch_flags_given_per_element(kind, name, params, flag, values) -> None:
+    # Non-numeric fields (bool / str) must be the same for the whole batch (params.batch_params):
+    # differing values given as an array raise BlockParamError naming the field; the same value
+    # given as an array is accepted and behaves like the scalar.
     from plc_runtime.blocks import BlockParamError
 
-    seq = np.array([[*range(41, 51), 50, 51, 52, 53]] * 2, dtype=float)
-    try:
-        valve = make_stiction(
-            "choudhury", batch=2, S=6.0, J=2.0, original_2005=np.array([False, True])
-        )
-    except BlockParamError:
-        return
-    out = run_valve(valve, np.array([40.0, 40.0]), seq)
-    assert out[:, -1].tolist() == [51.0, 48.0]
+    def make(value):
+        if kind == "stiction":
+            return make_stiction(name, batch=2, **params, **{flag: value})
+        return make_compensator(name, dt=DT, batch=2, **params, **{flag: value})
+
+    with pytest.raises(BlockParamError, match=flag):
+        make(np.array(values))
+    for value in values:
+        arr, scalar = make(np.array([value, value])), make(value)
+        assert getattr(arr.params, flag) == value
+        seq = np.array([[*range(41, 51), 50, 51, 52, 53, 0.0, 3.0]] * 2, dtype=float)
+        if kind == "stiction":
+            u0 = np.array([40.0, 40.0])
+            assert np.array_equal(run_valve(arr, u0, seq), run_valve(scalar, u0, seq))
+        else:
+            arr.reset(np.full(2, 40.0))
+            scalar.reset(np.full(2, 40.0))
+            for k in range(seq.shape[1]):
+                assert np.array_equal(
+                    arr.step(seq[:, k], np.zeros(2)), scalar.step(seq[:, k], np.zeros(2))
+                )

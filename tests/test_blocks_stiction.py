@@ -3,8 +3,12 @@
 Every expected value below was worked out by hand from ``shared/stiction-algorithms.md``
 (sections 1-5, 12) and the decisions documented in ``plc_runtime/blocks/stiction.py``:
 
-* ``reset(u0)`` puts the valve at rest with the stem at ``y0 = u0`` (bumpless), Kano with
-  ``u_s = u0``, ``d = d0`` (default -1), He with ``u_r = ur0`` (default 0);
+* ``reset(u0, y0=None)`` puts the valve at rest with the stem at ``y0`` (default ``u0``: bumpless).
+  Kano: ``d = d0`` (default -1) and the stop point is placed consistently with the stem,
+  ``u_s = y0 + d0*(S-J)/2``, so from the bumpless reset the first move costs ``(S+J)/2`` either
+  way. The published initial state (BDSIM / Marques: ``u_s = u0``, ``y0 = u0 - d0*(S-J)/2``) is
+  ``reset(u0, y0=u0 - d0*(S-J)/2)``, see :func:`published`. He: ``u_r = ur0`` (default 0) and the
+  stem at ``u0 - ur0`` when no ``y0`` is given;
 * the input is clamped to 0-100 before differencing, the reported position is clamped to 0-100;
 * ``saturate_to_bound=True`` (default): an input at 0 % (100 %) puts the stem at that bound, at
   rest, moving in that direction, so a later move away from the bound is a reversal and costs S.
@@ -38,6 +42,14 @@ def fresh(name: str, u0: float, **params):
     return valve
 
 
+def published(u0: float, S: float, J: float, d0: int = -1, **params):
+    """Kano in the published initial state: stopped at ``u_s = u0`` after moving in direction d0,
+    the stem at ``y0 = u0 - d0*(S-J)/2``."""
+    valve = make_stiction("kano", batch=1, S=S, J=J, d0=d0, **params)
+    valve.reset(np.array([u0]), np.array([u0 - d0 * (S - J) / 2.0]))
+    return valve
+
+
 def rng(a: float, b: float, step: float = 1.0) -> list[float]:
     """Inclusive range a..b with the given (signed) step."""
     n = round((b - a) / step)
@@ -50,17 +62,19 @@ def rng(a: float, b: float, step: float = 1.0) -> list[float]:
 
 
 class TestKanoTriangle:
-    """S = 6, J = 2, off = 2, d0 = -1, reset(50): a slow triangle 50 -> 40 -> 60 -> 45."""
+    """S = 6, J = 2, off = 2, d0 = -1: a slow triangle 50 -> 40 -> 60 -> 45."""
 
     S, J = 6.0, 2.0
 
     def test_triangle(self) -> None:
-        v = fresh("kano", 50.0, S=self.S, J=self.J)
-        # Closing from rest with d0 = -1 continues the pre-stop direction: needs d*(u-u_s) > J.
-        #   u=49: 1 > 2 no -> 50 ; u=48: 2 > 2 no -> 50 ; u=47: 3 > 2 -> y = 47 + 2 = 49
+        # Published initial state: stopped at u_s = 50 after moving down, stem at 50 + off = 52.
+        v = published(50.0, S=self.S, J=self.J, d0=-1)
+        assert v.position.tolist() == [52.0]
+        # Closing continues the pre-stop direction: needs d*(u-u_s) = 50 - u > J.
+        #   u=49: 1 > 2 no -> 52 ; u=48: 2 > 2 no -> 52 ; u=47: 3 > 2 -> y = 47 + 2 = 49
         #   then moving: y = u + off: 46->48 ... 40->42
         down1 = rng(49, 40, -1)
-        exp_down1 = [50, 50, 49, 48, 47, 46, 45, 44, 43, 42]
+        exp_down1 = [52, 52, 49, 48, 47, 46, 45, 44, 43, 42]
         # Reversal at 40 (u_s = 40): needs -d*(u-u_s) = u - 40 > 6.
         #   u=41..46: stuck at 42 ; u=47: 7 > 6 -> d = +1, y = 47 - 2 = 45 (jump 3 = J + 1)
         #   then moving up: y = u - off: 48->46 ... 60->58
@@ -91,10 +105,12 @@ class TestKanoTriangle:
         assert got[n_stuck + 1] == ups[n_stuck + 1] - 2.0  # moving, lagging by off = 2
 
     def test_restart_after_pause_costs_J_reversal_costs_S(self) -> None:
-        # reset(40), d0 = -1: opening is a reversal: 41..46 stuck at 40, 47: 7 > 6 -> y = 45,
-        # then 48 -> 46, 49 -> 47, 50 -> 48 (moving up, d = +1).
+        # Bumpless reset(40), d0 = -1: stem at 40, u_s = 40 + d0*off = 38. Opening is a reversal:
+        # needs u - 38 > 6: 41..44 stuck at 40, 45: 7 > 6 -> y = 45 - 2 = 43 (the first move from
+        # the bumpless reset costs (S+J)/2 = 4, as in revised Choudhury), then 46 -> 44, ...,
+        # 50 -> 48 (moving up, d = +1).
         prime = rng(41, 50)
-        exp_prime = [40] * 6 + [45, 46, 47, 48]
+        exp_prime = [40, 40, 40, 40, 43, 44, 45, 46, 47, 48]
         # Pause: u = 50 three times. First: du = 0 -> du*du_prev = 0 <= 0 -> stops, u_s = 50.
         pause = [50.0, 50.0, 50.0]
         exp_pause = [48, 48, 48]
@@ -132,16 +148,26 @@ class TestKanoPatterns:
     """Dead band (J = 0), no offset (S = J), overshoot (J > S); reset(50), d0 = -1."""
 
     def test_dead_band_J0(self) -> None:
-        # S = 4, J = 0, off = 2.
-        # Opening from rest = reversal: 51..54 stuck (54-50 = 4, not > 4), 55 -> 55 - 2 = 53,
+        # S = 4, J = 0, off = 2. Published initial state: u_s = 50, stem at 50 + off = 52.
+        # Opening from rest = reversal: 51..54 stuck at 52 (54-50 = 4, not > 4), 55 -> 55 - 2 = 53,
         # 56 -> 54, 57 -> 55, 58 -> 56.
         # Reverse at 58: 57..54 stuck at 56 (58-54 = 4), 53 -> 53 + 2 = 55 (jump 1 = J + delta,
         # J = 0: only the integer overshoot of the threshold), 52 -> 54, 51 -> 53.
         # Pause at 51 (stops, u_s = 51), then 50: d*(u-u_s) = 1 > J = 0 -> immediately y = 52:
         # a restart costs nothing, no jump: a pure dead band (backlash).
-        v = fresh("kano", 50.0, S=4.0, J=0.0)
+        v = published(50.0, S=4.0, J=0.0)
         got = run(v, [51, 52, 53, 54, 55, 56, 57, 58, 57, 56, 55, 54, 53, 52, 51, 51, 50, 49])
-        assert got == [50, 50, 50, 50, 53, 54, 55, 56, 56, 56, 56, 56, 55, 54, 53, 53, 52, 51]
+        assert got == [52, 52, 52, 52, 53, 54, 55, 56, 56, 56, 56, 56, 55, 54, 53, 53, 52, 51]
+
+    def test_dead_band_J0_from_the_bumpless_reset(self) -> None:
+        # Same valve, bumpless reset(50): stem at 50, u_s = 50 - off = 48 (the stem sits in the
+        # middle of a dead band of width S = 4). Opening (a reversal) needs u - 48 > 4: 51, 52
+        # stuck at 50, 53 -> 51, 54 -> 52. Closing instead (continuing d0) needs 48 - u > J = 0:
+        # 49, 48 stuck at 50, 47 -> 49, 46 -> 48. Either way the dead band is S/2 = 2 from y0.
+        v = fresh("kano", 50.0, S=4.0, J=0.0)
+        assert run(v, [51, 52, 53, 54]) == [50, 50, 51, 52]
+        v = fresh("kano", 50.0, S=4.0, J=0.0)
+        assert run(v, [49, 48, 47, 46]) == [50, 50, 49, 48]
 
     def test_no_offset_S_equals_J(self) -> None:
         # S = J = 3, off = 0: while moving the stem equals the input.
@@ -153,33 +179,67 @@ class TestKanoPatterns:
 
     def test_overshoot_J_greater_than_S(self) -> None:
         # S = 2, J = 6, off = (2-6)/2 = -2: the stem LEADS the input by 2 while moving.
-        # Opening: 51, 52 stuck (2 not > 2), 53 -> 53 + 2 = 55 (overshoots the input), 54 -> 56,
-        # 55 -> 57. Reverse at 55: 54, 53 stuck at 57, 52: 3 > 2 -> d = -1, y = 52 - 2 = 50
-        # (jump -7 = -(J + 1)), 51 -> 49.
-        v = fresh("kano", 50.0, S=2.0, J=6.0)
+        # Published initial state: u_s = 50, stem at 50 - d0*off = 50 - 2 = 48 (led the input
+        # down). Opening: 51, 52 stuck at 48 (2 not > 2), 53 -> 53 + 2 = 55 (jump 7 = J + 1,
+        # overshoots the input), 54 -> 56, 55 -> 57. Reverse at 55: 54, 53 stuck at 57,
+        # 52: 3 > 2 -> d = -1, y = 52 - 2 = 50 (jump -7 = -(J + 1)), 51 -> 49.
+        v = published(50.0, S=2.0, J=6.0)
         got = run(v, [51, 52, 53, 54, 55, 54, 53, 52, 51])
-        assert got == [50, 50, 55, 56, 57, 57, 57, 50, 49]
+        assert got == [48, 48, 55, 56, 57, 57, 57, 50, 49]
+
+    def test_overshoot_from_the_bumpless_reset(self) -> None:
+        # Bumpless reset(50): stem at 50, u_s = 50 + d0*off = 50 + 2 = 52. Opening (reversal)
+        # needs u - 52 > S = 2: 51..54 stuck at 50, 55 -> 55 + 2 = 57, 56 -> 58. Closing
+        # (continuing d0) needs 52 - u > J = 6: 49..46 stuck at 50, 45 -> 45 - 2 = 43, 44 -> 42.
+        # Both first moves cost (S+J)/2 = 4 and move the stem the way the command went.
+        v = fresh("kano", 50.0, S=2.0, J=6.0)
+        assert run(v, rng(51, 56)) == [50, 50, 50, 50, 57, 58]
+        v = fresh("kano", 50.0, S=2.0, J=6.0)
+        assert run(v, rng(49, 44, -1)) == [50, 50, 50, 50, 43, 42]
 
 
 class TestKanoInitialDirection:
-    """d0: the first move in direction d0 continues the pre-stop direction (needs J), the first
-    move against d0 is a reversal (needs S). S = 6, J = 2, reset(50)."""
+    """Initial state. S = 6, J = 2, off = 2.
+
+    At rest after moving in direction d the stem sits at ``u_s - d*off``, so the stuck band in
+    input space is ``[y - (S+J)/2, y + (S+J)/2]`` whatever d is: a continued move needs J beyond
+    ``u_s = y + d*off``, a reversal S beyond it. ``reset(u0, y0)`` places ``u_s = y0 + d0*off``;
+    d0 matters through the published state ``y0 = u0 - d0*off`` (``u_s = u0``)."""
 
     def test_d0_default_is_minus_one(self) -> None:
-        v = fresh("kano", 50.0, S=6.0, J=2.0)
-        # opening needs u - 50 > 6: 51..56 stuck, 57 -> 55
-        assert run(v, rng(51, 57)) == [50] * 6 + [55]
-        v = fresh("kano", 50.0, S=6.0, J=2.0)
-        # closing needs 50 - u > 2: 49, 48 stuck, 47 -> 47 + 2 = 49
-        assert run(v, [49, 48, 47]) == [50, 50, 49]
+        assert make_stiction("kano", S=6.0, J=2.0).params.d0 == -1
 
-    def test_d0_plus_one(self) -> None:
-        v = fresh("kano", 50.0, S=6.0, J=2.0, d0=1)
-        # opening needs u - 50 > J = 2: 51, 52 stuck, 53 -> 53 - 2 = 51
-        assert run(v, [51, 52, 53]) == [50, 50, 51]
-        v = fresh("kano", 50.0, S=6.0, J=2.0, d0=1)
-        # closing is a reversal, needs 50 - u > 6: 49..44 stuck, 43 -> 43 + 2 = 45
-        assert run(v, rng(49, 43, -1)) == [50] * 6 + [45]
+    def test_published_state_d0_minus_one(self) -> None:
+        # u_s = 50, stem at 50 + off = 52. Opening is a reversal, needs u - 50 > S = 6:
+        # 51..56 stuck at 52, 57 -> 57 - 2 = 55.
+        v = published(50.0, S=6.0, J=2.0, d0=-1)
+        assert run(v, rng(51, 57)) == [52] * 6 + [55]
+        # Closing continues d0, needs 50 - u > J = 2: 49, 48 stuck at 52, 47 -> 47 + 2 = 49.
+        v = published(50.0, S=6.0, J=2.0, d0=-1)
+        assert run(v, [49, 48, 47]) == [52, 52, 49]
+
+    def test_published_state_d0_plus_one(self) -> None:
+        # u_s = 50, stem at 50 - off = 48. Opening continues d0, needs u - 50 > J = 2:
+        # 51, 52 stuck at 48, 53 -> 53 - 2 = 51.
+        v = published(50.0, S=6.0, J=2.0, d0=1)
+        assert run(v, [51, 52, 53]) == [48, 48, 51]
+        # Closing is a reversal, needs 50 - u > S = 6: 49..44 stuck at 48, 43 -> 43 + 2 = 45.
+        v = published(50.0, S=6.0, J=2.0, d0=1)
+        assert run(v, rng(49, 43, -1)) == [48] * 6 + [45]
+
+    @pytest.mark.parametrize("d0", [-1, 1])
+    def test_given_stem_breaks_away_at_y0_plus_minus_half_S_plus_J(self, d0: int) -> None:
+        # reset(50, y0 = 48), not the published state for either d0. d0 = -1: u_s = 48 - 2 = 46,
+        # opening = reversal needs u - 46 > 6, closing needs 46 - u > 2; d0 = +1: u_s = 48 + 2 = 50,
+        # opening needs u - 50 > 2, closing = reversal needs 50 - u > 6. Both: the stem stays at 48
+        # for u in [44, 52] and breaks away at 53 -> 53 - 2 = 51 or at 43 -> 43 + 2 = 45, moving
+        # the way the command went (the old u_s = u0 would have opened to 49 on the closing move).
+        v = make_stiction("kano", S=6.0, J=2.0, d0=d0)
+        v.reset(np.array([50.0]), np.array([48.0]))
+        assert v.position.tolist() == [48.0]
+        assert run(v, [50, 51, 52, 53, 54]) == [48, 48, 48, 51, 52]
+        v.reset(np.array([50.0]), np.array([48.0]))
+        assert run(v, rng(49, 42, -1)) == [48] * 6 + [45, 44]
 
     def test_reset_is_bumpless_and_y0_is_honoured(self) -> None:
         v = fresh("kano", 22.0, S=45.0, J=15.0)
@@ -190,16 +250,19 @@ class TestKanoInitialDirection:
         assert v.position.tolist() == [48.0]
         assert run(v, [50.0, 49.0]) == [48.0, 48.0]
 
-    def test_first_closing_move_does_not_open_the_valve(self) -> None:
-        # Rig dead-band scenario (rig-study section 2: Kano S = 30, J = 0) at the operating point
-        # u0 = 22 %, reset bumplessly (y0 = u0, d0 = -1). A closing command of 0.5 % continues d0
-        # and needs only d*(u-u_s) = 0.5 > J = 0, so the valve breaks away and follows y = u + off.
-        # A valve that is commanded to close must not open: the stem must end at or below 22 %.
-        # (Spec section 1 recommends y(0) = u(0) - d0*(S-J)/2 = 37 for exactly this state; with the
-        # documented bumpless y0 = u0 the recursion gives y = 21.5 + 15 = 36.5.)
-        v = fresh("kano", 22.0, S=30.0, J=0.0)
-        y = run(v, [21.5])[0]
-        assert y <= 22.0, f"closing command 22 -> 21.5 moved the stem up to {y}"
+    @pytest.mark.parametrize("d0", [-1, 1])
+    def test_first_closing_move_does_not_open_the_valve(self, d0: int) -> None:
+        # Rig dead-band scenario (rig-study section 2: Kano S = 30, J = 0, off = 15) at the
+        # operating point u0 = 22 %, reset bumplessly: stem at 22, u_s = 22 + d0*15 (7 or 37).
+        # Closing by 0.5 per sample: d0 = -1 continues (needs 7 - u > J = 0), d0 = +1 reverses
+        # (needs 37 - u > S = 30): both need u < 7. The stem stays at 22 for u = 21.5 .. 7.0
+        # (30 samples), then 6.5 -> 6.5 + 15 = 21.5, 6.0 -> 21.0: it never opens.
+        # (The old placement u_s = u0 broke away at 21.5 to 21.5 + 15 = 36.5.)
+        v = fresh("kano", 22.0, S=30.0, J=0.0, d0=d0)
+        assert run(v, rng(21.5, 6.0, -0.5)) == [22.0] * 30 + [21.5, 21.0]
+        # Opening instead needs u > 22 + 15 = 37: 22.5 .. 37.0 stay at 22, 37.5 -> 22.5, 38 -> 23.
+        v = fresh("kano", 22.0, S=30.0, J=0.0, d0=d0)
+        assert run(v, rng(22.5, 38.0, 0.5)) == [22.0] * 30 + [22.5, 23.0]
 
     def test_eps_treats_small_changes_as_constant(self) -> None:
         # Moving up at u = 50, y = 48 (reset(40), 41..50). Then u = 50.05, 50.1.
@@ -250,6 +313,28 @@ class TestHeAndTwoLayer:
         assert run(v, [51, 52, 53, 54, 55]) == [50, 50, 50, 50, 53]  # 55 - fd = 53
         v = fresh("he", 50.0, fs=4.0, fd=2.0)
         assert run(v, [49, 48, 47, 46, 45]) == [50, 50, 50, 50, 47]  # 45 + fd = 47
+
+    def test_he_reset_with_ur0_starts_where_that_slip_left_the_stem(self) -> None:
+        # ur0 = +2 = fd: the residual right after an upward slip, so reset(50) puts the stem at
+        # u0 - ur0 = 48. Continuing up: cum = 2 + (u - 50): 51: 3, 52: 4 stuck at 48 ; 53: 5 > 4
+        # -> y = 53 - 2 = 51 (costs J = 2 + 1) ; 54: cum = 2 + 1 = 3 -> re-sticks at 51.
+        v = fresh("he", 50.0, fs=4.0, fd=2.0, ur0=2.0)
+        assert v.position.tolist() == [48.0]
+        assert run(v, [50, 51, 52, 53, 54]) == [48, 48, 48, 51, 51]
+        # Reversing: cum = 2 + (u - 50) < -4 needs u < 44: 49..44 stuck at 48, 43 -> 43 + 2 = 45.
+        v = fresh("he", 50.0, fs=4.0, fd=2.0, ur0=2.0)
+        assert run(v, rng(49, 43, -1)) == [48] * 6 + [45]
+        # Mirror, ur0 = -2: stem at 52 ; closing: 49: -3, 48: -4 stuck ; 47: -5 -> 47 + 2 = 49 ;
+        # opening needs u - 50 > 6: 51..56 stuck at 52, 57 -> 55.
+        v = fresh("he", 50.0, fs=4.0, fd=2.0, ur0=-2.0)
+        assert v.position.tolist() == [52.0]
+        assert run(v, [49, 48, 47]) == [52, 52, 49]
+        v = fresh("he", 50.0, fs=4.0, fd=2.0, ur0=-2.0)
+        assert run(v, rng(51, 57)) == [52] * 6 + [55]
+        # an explicit y0 is honoured
+        v = make_stiction("he", fs=4.0, fd=2.0, ur0=2.0)
+        v.reset(np.array([50.0]), np.array([50.0]))
+        assert v.position.tolist() == [50.0]
 
     def test_he_reversal_costs_S(self) -> None:
         # Move up fast (as above) to u = 62, y = 60, u_r = +2. Reverse by 1 per sample:
@@ -347,27 +432,32 @@ class TestChoudhury:
 
 class TestBounds:
     def test_kano_at_zero(self) -> None:
-        # S = 6, J = 2, reset(10), d0 = -1: closing costs J: 9, 8 -> 10 ; 7 -> 9 ; ... 1 -> 3.
+        # S = 6, J = 2, bumpless reset(10), d0 = -1 (u_s = 10 - 2 = 8): closing needs 8 - u > J:
+        # 9..6 stay at 10 ; 5 -> 5 + 2 = 7 ; 4 -> 6 ; ... 1 -> 3.
         # 0: the published recursion gives y = 0 + 2 = 2 (stuck off the seat);
         # saturate_to_bound puts it at 0, at rest, moving down. Inputs < 0 are clamped to 0.
         # Opening again is a reversal from u_s = 0: needs u > 6: 1..6 stay, 7 -> 7 - 2 = 5.
         seq = [*rng(9, 0, -1), 0, -5, *rng(1, 8)]
-        head = [10, 10, 9, 8, 7, 6, 5, 4, 3]
+        head = [10, 10, 10, 10, 7, 6, 5, 4, 3]
         v = fresh("kano", 10.0, S=6.0, J=2.0)
         assert run(v, seq) == head + [0, 0, 0] + [0] * 6 + [5, 6]
         v = fresh("kano", 10.0, S=6.0, J=2.0, saturate_to_bound=False)
         assert run(v, seq) == head + [2, 2, 2] + [2] * 6 + [5, 6]
 
     def test_kano_at_hundred(self) -> None:
-        # d0 = +1, reset(90): opening costs J: 91, 92 -> 90 ; 93 -> 91 ; ... 99 -> 97 ; 100 -> 100
-        # (published: 98). Inputs > 100 clamp. Closing is a reversal from 100: 99..94 stay,
-        # 93 -> 93 + 2 = 95.
+        # Published initial state with d0 = +1: u_s = 90, stem at 90 - 2 = 88. Opening costs J:
+        # 91, 92 -> 88 ; 93 -> 91 ; ... 99 -> 97 ; 100 -> 100 (published: 98). Inputs > 100
+        # clamp. Closing is a reversal from 100: 99..94 stay, 93 -> 93 + 2 = 95.
         seq = [*rng(91, 100), 100, 130, *rng(99, 92, -1)]
-        head = [90, 90, 91, 92, 93, 94, 95, 96, 97]
-        v = fresh("kano", 90.0, S=6.0, J=2.0, d0=1)
+        head = [88, 88, 91, 92, 93, 94, 95, 96, 97]
+        v = published(90.0, S=6.0, J=2.0, d0=1)
         assert run(v, seq) == head + [100, 100, 100] + [100] * 6 + [95, 94]
-        v = fresh("kano", 90.0, S=6.0, J=2.0, d0=1, saturate_to_bound=False)
+        v = published(90.0, S=6.0, J=2.0, d0=1, saturate_to_bound=False)
         assert run(v, seq) == head + [98, 98, 98] + [98] * 6 + [95, 94]
+        # Bumpless reset(90) (u_s = 90 + 2 = 92): opening needs u - 92 > 2: 91..94 stay at 90,
+        # 95 -> 93, ..., 99 -> 97, then the same as above.
+        v = fresh("kano", 90.0, S=6.0, J=2.0, d0=1)
+        assert run(v, seq) == [90, 90, 90, 90, 93, 94, 95, 96, 97] + [100] * 9 + [95, 94]
 
     def test_he_at_zero(self) -> None:
         # fs = 4, fd = 2, reset(12), fast ramp down by 3: 9: cum -3 -> 12 ;
@@ -430,6 +520,18 @@ class TestBounds:
         assert run(v, seq) == [0, 0, 0, 0, 5]
         v = fresh(name, 20.0, fs=4.0, fd=-2.0)
         assert run(v, seq) == [0, 0, 0, 0, 5]
+
+    @pytest.mark.parametrize("name", ["he", "two_layer"])
+    def test_overshoot_fd_negative_move_away_from_hundred_costs_S(self, name: str) -> None:
+        # Mirror: fs = 4, fd = -2 (S = 2, J = 6), reset(80), u = 100: cum = +20 -> slip,
+        # published y = 100 - (+1)(-2) = 102 (reported 100), residual +1*fd = -2; bound: stem at
+        # 100, u_r = +fd = -2. Closing must cost S = 2: 99: cum -3, 98: -4 stuck ;
+        # 97: -5 -> y = 97 - (-1)(-2) = 95.
+        seq = [100.0, 100.0, 99.0, 98.0, 97.0]
+        v = fresh(name, 80.0, fs=4.0, fd=-2.0, saturate_to_bound=False)
+        assert run(v, seq) == [100, 100, 100, 100, 95]
+        v = fresh(name, 80.0, fs=4.0, fd=-2.0)
+        assert run(v, seq) == [100, 100, 100, 100, 95]
 
     @pytest.mark.parametrize(
         ("name", "params"),
@@ -528,3 +630,22 @@ def test_karnopp_set_a_comes_to_rest_within_a_scan_after_breakaway() -> None:
     got = run(v, [90.0, 90.0, 90.0])
     assert got[0] > 55.0
     assert got[2] == pytest.approx(got[1], abs=1e-3), got
+
+
+def test_karnopp_set_a_small_breakaway_completes_within_the_scan() -> None:
+    # Set A, reset(50) (Fe = 0, v = 0), then u = 83: Fe = 33 % * 53.365 N/% = 1761.0 N, only
+    # 53.0 N above Fs = 1708 N. The stick zone is |v| < DV = 2*(Fs + Fc)/m*h
+    # = 2*3131/1.36*2e-4 = 0.92 m/s. Inside it the friction is Fs, so the stem accelerates under
+    # Fe - Fs (the velocity accumulates, v += h*a): a spring-mass oscillation about the point
+    # where Fe = Fs, amplitude 53.0/52538 = 1.01e-3 m, peak speed sqrt(52538/1.36)*1.01e-3
+    # = 0.198 m/s < DV, so it never slips; after a quarter period (pi/2/196.5 = 8 ms) Fe drops to
+    # Fs, the stick branch sets v = 0 and the stem rests, past that point by at most one
+    # sub-step of travel (0.198 m/s * 2e-4 s = 4.0e-5 m = 0.039 % of the 0.1016 m stroke).
+    # So after the first scan y is in [83 - 32.006, 83 - 32.006 + 0.039] and stays there.
+    # (Without the accumulation the stem creeps at v = h*(Fe - Fs)/m, closing the gap with a
+    # time constant m/(h*k) = 0.13 s: it would still be moving in scans 2 and 3.)
+    _, band = KARNOPP["kayihan_doyle_2000"]
+    v = fresh("karnopp", 50.0, preset="kayihan_doyle_2000")
+    got = run(v, [83.0, 83.0, 83.0])
+    assert 83.0 - band - 1e-9 <= got[0] <= 83.0 - band + 0.04, got
+    assert got[1] == got[0] and got[2] == got[0], got

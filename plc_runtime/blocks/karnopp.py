@@ -88,7 +88,7 @@ class Karnopp(StictionModel):
         n = max(1, round(prm.dt_s / prm.substep_s))  # type: ignore[attr-defined]
         h = prm.dt_s / n  # type: ignore[attr-defined]
         stroke = self._stroke()
-        dv = prm.dv_factor * (vp.Fs + vp.Fc) / vp.m * h  # type: ignore[attr-defined]
+        dv = self.p["dv_factor"] * (vp.Fs + vp.Fc) / vp.m * h
         force = vp.Sa * (vp.P_min + u / 100.0 * (vp.P_max - vp.P_min))
         x, v = self.x, self.v
         for _ in range(n):

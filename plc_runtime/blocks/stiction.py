@@ -106,7 +106,10 @@ class KanoParams(StictionParamsBase):
     S: float = Field(..., ge=0.0, le=100.0, description="dead band + stick band, % of span")
     J: float = Field(..., ge=0.0, le=100.0, description="slip jump, % of span")
     d0: Literal[-1, 1] = Field(
-        -1, description="initial direction of motion (-1: the first opening move is a reversal)"
+        -1, description="direction of the last motion before reset; with the published initial "
+        "stem y0 = u0 - d0*(S-J)/2 the first opening move is a reversal (costs S) and the first "
+        "closing move costs J; with the stem at y0 = u0 (default) both break-aways lie (S+J)/2 "
+        "from it"
     )
 
 
