@@ -15,7 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import random
-from collections.abc import Coroutine
+from collections.abc import Awaitable
 from typing import Any, TypeVar
 
 import structlog
@@ -31,7 +31,7 @@ log = structlog.get_logger("drivers.modbus_io")
 T = TypeVar("T")
 
 
-class ConnectionLost(OSError):
+class ConnectionLostError(OSError):
     """The peer closed the connection while a request was in flight."""
 
 
@@ -78,7 +78,7 @@ class ModbusIODevice:
         if not connected and self._inflight is not None and not self._inflight.done():
             self._inflight.cancel()
 
-    async def _request(self, coro: Coroutine[Any, Any, T]) -> T:
+    async def _request(self, coro: Awaitable[T]) -> T:
         task = asyncio.ensure_future(coro)
         self._inflight = task
         try:
@@ -87,7 +87,7 @@ class ModbusIODevice:
             current = asyncio.current_task()
             if current is not None and current.cancelling():
                 raise
-            raise ConnectionLost("connection lost during the request") from None
+            raise ConnectionLostError("connection lost during the request") from None
         finally:
             self._inflight = None
 

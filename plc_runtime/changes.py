@@ -80,12 +80,12 @@ class Prepared:
     pi_params: dict[str, float] | None = None
 
 
-class ChangeRejected(ValueError):
+class ChangeRejectedError(ValueError):
     pass
 
 
 def prepare(change: BaseModel, dt: float, pi_params: PIParams) -> Prepared:
-    """Validate ``change`` completely; raises :class:`ChangeRejected` with the reason."""
+    """Validate ``change`` completely; raises :class:`ChangeRejectedError` with the reason."""
     try:
         if isinstance(change, CompensatorChange):
             return Prepared(change, compensator=make_compensator(change.name, dt, 1,
@@ -95,7 +95,7 @@ def prepare(change: BaseModel, dt: float, pi_params: PIParams) -> Prepared:
         if isinstance(change, PIChange):
             given = {k: v for k, v in change.model_dump(exclude={"kind"}).items() if v is not None}
             if not given:
-                raise ChangeRejected("pi: give at least one of kc, ti_s, sp_weight")
+                raise ChangeRejectedError("pi: give at least one of kc, ti_s, sp_weight")
             merged = {**pi_params.model_dump(), **given}
             PIParams(**merged)
             return Prepared(change, pi_params=given)
@@ -103,9 +103,9 @@ def prepare(change: BaseModel, dt: float, pi_params: PIParams) -> Prepared:
             return Prepared(change)
         if isinstance(change, SafeActionChange) and change.action == "safe_output" \
                 and change.output_pct is None:
-            raise ChangeRejected("safe_action: 'safe_output' needs output_pct")
+            raise ChangeRejectedError("safe_action: 'safe_output' needs output_pct")
         return Prepared(change)
-    except ChangeRejected:
+    except ChangeRejectedError:
         raise
     except (BlockParamError, ValueError, TypeError) as exc:
-        raise ChangeRejected(str(exc)) from None
+        raise ChangeRejectedError(str(exc)) from None

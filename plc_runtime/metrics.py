@@ -35,27 +35,27 @@ def _a(x: ArrayLike) -> Array:
 
 
 def ise(error: ArrayLike) -> Array:
-    return np.mean(_a(error) ** 2, axis=-1)
+    return np.asarray(np.mean(_a(error) ** 2, axis=-1), dtype=np.float64)
 
 
 def iae(error: ArrayLike) -> Array:
-    return np.mean(np.abs(_a(error)), axis=-1)
+    return np.asarray(np.mean(np.abs(_a(error)), axis=-1), dtype=np.float64)
 
 
 def variance(error: ArrayLike) -> Array:
-    return np.var(_a(error), axis=-1)
+    return np.asarray(np.var(_a(error), axis=-1), dtype=np.float64)
 
 
 def max_abs_error(error: ArrayLike) -> Array:
-    return np.max(np.abs(_a(error)), axis=-1)
+    return np.asarray(np.max(np.abs(_a(error)), axis=-1), dtype=np.float64)
 
 
 def energy(command: ArrayLike) -> Array:
-    return np.sum(_a(command) ** 2, axis=-1)
+    return np.asarray(np.sum(_a(command) ** 2, axis=-1), dtype=np.float64)
 
 
 def stem_travel(position: ArrayLike) -> Array:
-    return np.sum(np.abs(np.diff(_a(position), axis=-1)), axis=-1)
+    return np.asarray(np.sum(np.abs(np.diff(_a(position), axis=-1)), axis=-1), dtype=np.float64)
 
 
 def stem_movements(position: ArrayLike, threshold: float = DEFAULT_STEM_THRESHOLD) -> Array:

@@ -34,6 +34,7 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 from pydantic import BaseModel, ConfigDict, Field
 
+from .changes import CompensatorChange, StictionChange
 from .commands import (
     COMMANDS,
     CommandError,
@@ -44,7 +45,6 @@ from .commands import (
     parse_command,
     schema,
 )
-from .changes import CompensatorChange, StictionChange
 from .runtime import Ack, Controller, ScanSample
 
 log = structlog.get_logger("plc_runtime.mqtt")
@@ -283,7 +283,7 @@ class MqttInterface:
                 self._acks.popitem(last=False)
             try:
                 fut.set_result(await self._execute(cmd))
-            except Exception as exc:  # noqa: BLE001 - a command must never kill the interface
+            except Exception as exc:
                 log.exception("command failed", command=name)
                 fut.set_result(Ack(cmd.id, False, f"internal error: {exc}").as_dict())
         reply = await fut
@@ -348,7 +348,7 @@ class MqttInterface:
         topic = reply_to or response_topic or f"{self.config.prefix}/reply"
         props = None
         if correlation is not None and self._protocol != "3.1.1":
-            props = Properties(PacketTypes.PUBLISH)
+            props = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
             props.CorrelationData = correlation
         with contextlib.suppress(aiomqtt.MqttError):
             await client.publish(topic, _dumps(body), qos=1, properties=props)

@@ -12,7 +12,7 @@ import csv
 import os
 import queue
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
@@ -108,7 +108,7 @@ class Recording:
     command: NDArray[np.float64]
     stem: NDArray[np.float64]
     quality: list[str]
-    compensator: list[str]
+    compensator: list[str] = field(default_factory=list)
 
     @property
     def error(self) -> NDArray[np.float64]:

@@ -35,8 +35,9 @@ from drivers.signal_check import Quality, Reading
 from . import metrics as M
 from .blocks import PIController, make_compensator, make_stiction
 from .blocks.pi import PIParams
+from .chain import ControlChain
 from .changes import (
-    ChangeRejected,
+    ChangeRejectedError,
     CompensatorChange,
     ModeChange,
     PIChange,
@@ -46,7 +47,6 @@ from .changes import (
     StictionChange,
     prepare,
 )
-from .chain import ControlChain
 from .recorder import Recorder
 from .scheduler import ClockMode, LatenessStats, ScanScheduler
 
@@ -147,7 +147,7 @@ class KpiBuffer:
         self.data[2, i] = stem
         self.count += 1
 
-    def ordered(self) -> np.ndarray:  # type: ignore[type-arg]
+    def ordered(self) -> np.ndarray:
         if self.count < self.n:
             return self.data[:, : self.count]
         i = self.count % self.n
@@ -230,7 +230,7 @@ class Controller:
                 self._acks.popitem(last=False)
         try:
             prepared = prepare(change, self.dt, self.chain.pi.params)  # type: ignore[arg-type]
-        except ChangeRejected as exc:
+        except ChangeRejectedError as exc:
             fut.set_result(Ack(command_id, False, str(exc)))
             return fut
         self._pending.append(_Pending(prepared, fut, command_id))

@@ -46,7 +46,7 @@ class LocalBroker:
                  port: int | None = None) -> None:
         if kind == "auto":
             kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
-        self.kind: Literal["mosquitto", "amqtt"] = kind  # type: ignore[assignment]
+        self.kind: Literal["mosquitto", "amqtt"] = kind
         self.port = port or free_port()
         self.host = "127.0.0.1"
         self._proc: subprocess.Popen[bytes] | None = None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 # each sub-command lives in its own module exposing add_parser(subparsers) and run(args) -> int
 SUBCOMMANDS = {
@@ -15,18 +15,19 @@ SUBCOMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(names: Iterable[str] = SUBCOMMANDS) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sim-rig", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, module_name in SUBCOMMANDS.items():
-        module = importlib.import_module(module_name)
-        module.add_parser(sub)
+    for name in names:
+        importlib.import_module(SUBCOMMANDS[name]).add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    # import only the sub-command that runs (serve must start fast; study loads scipy/matplotlib)
+    names = [args_in[0]] if args_in and args_in[0] in SUBCOMMANDS else list(SUBCOMMANDS)
+    args = build_parser(names).parse_args(args_in)
     module = importlib.import_module(SUBCOMMANDS[args.command])
     return int(module.run(args))
 

@@ -52,7 +52,7 @@ class Traces:
 
     @property
     def time_s(self) -> Array:
-        return np.arange(self.n) * self.dt
+        return np.arange(self.n, dtype=np.float64) * self.dt
 
     def last(self, n: int) -> Traces:
         return Traces(self.dt, *(getattr(self, f)[:, -n:] for f in _TRACE_FIELDS))

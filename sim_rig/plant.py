@@ -106,10 +106,10 @@ class TankPlant:
     def _dhdt(self, h: Array, mv: Array) -> Array:
         p = self.params
         if p.integrating:
-            out = self._a * p.u0_pct
+            out: Array | float = self._a * p.u0_pct
         else:
             out = self._b * np.sqrt(np.maximum(h, 0.0) + p.head_offset_cm)
-        return self._a * mv - out + self.inflow_disturbance
+        return np.asarray(self._a * mv - out + self.inflow_disturbance, dtype=np.float64)
 
     def step(self, valve_command_pct: Array) -> Array:
         """Advance one scan; returns the level in cm."""

@@ -7,9 +7,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .loop import Traces  # noqa: E402
+from .loop import Traces
 
 
 def plot_run(traces: Traces, path: Path | str, title: str, switch_s: float | None = None,

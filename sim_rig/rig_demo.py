@@ -52,7 +52,7 @@ class DemoOperator:
         await self.client.subscribe(f"{self.prefix}/reply", qos=1)
         await self.client.subscribe(f"{self.prefix}/telemetry")
         async for m in self.client.messages:
-            doc = json.loads(bytes(m.payload))  # type: ignore[arg-type]
+            doc = json.loads(bytes(m.payload))
             if str(m.topic).endswith("/telemetry"):
                 self.scan = int(doc["scan"])
             elif doc.get("id"):

@@ -211,13 +211,13 @@ def _decode(compensator: str, x: NDArray[np.float64]) -> dict[str, Any]:
 def _bounds(compensator: str, fir_bound: float | None) -> list[tuple[float, float]]:
     r = tuning_ranges(compensator)
     if compensator == "knocker":
-        return [tuple(r["a"]), tuple(r["period_s"]), tuple(r["tau_fraction"])]  # type: ignore[list-item]
+        return [tuple(r["a"]), tuple(r["period_s"]), tuple(r["tau_fraction"])]
     if compensator == "de_fir":
         lo, hi = r["weights"]
         if fir_bound is not None:
             lo, hi = -fir_bound, fir_bound
         return [(lo, hi)] * int(r["taps"])
-    return [tuple(v) for v in r.values()]  # type: ignore[misc]
+    return [tuple(v) for v in r.values()]
 
 
 def tune(

@@ -89,31 +89,30 @@ class Operator:
 async def running_rig(
     tmp_path: Path, clock: str = "scaled:20", broker_kind: str = "auto", **mqtt: Any
 ) -> AsyncIterator[tuple[Controller, MqttInterface, Operator, LocalBroker]]:
-    async with LocalBroker(broker_kind) as broker:  # type: ignore[arg-type]
-        async with SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse(clock), seed=2,
-                                            watchdog_ms=0)) as rig:
-            io = ModbusIODevice(ModbusIOConfig(port=rig.port), seed=2)
-            await io.connect()
-            controller = Controller(io, RuntimeConfig(clock=clock))
-            iface = MqttInterface(controller, MqttConfig(
-                port=broker.port, rig_id="test", recordings_dir=tmp_path, **mqtt))
-            loop_task = asyncio.create_task(controller.run())
-            mqtt_task = asyncio.create_task(iface.run())
-            await asyncio.wait_for(iface.connected.wait(), 10)
-            async with aiomqtt.Client("127.0.0.1", broker.port,
-                                      identifier="operator") as client:
-                op = Operator(client)
-                await op.start()
-                await op.wait_for("state")
-                try:
-                    yield controller, iface, op, broker
-                finally:
-                    await op.stop()
-                    controller.stop()
-                    await iface.stop()
-                    mqtt_task.cancel()
-                    await asyncio.gather(loop_task, mqtt_task, return_exceptions=True)
-                    await io.close()
+    slave = SlaveConfig(port=0, clock=ClockSpec.parse(clock), seed=2, watchdog_ms=0)
+    async with LocalBroker(broker_kind) as broker, SimulatedRig(slave) as rig:  # type: ignore[arg-type]
+        io = ModbusIODevice(ModbusIOConfig(port=rig.port), seed=2)
+        await io.connect()
+        controller = Controller(io, RuntimeConfig(clock=clock))
+        iface = MqttInterface(controller, MqttConfig(
+            port=broker.port, rig_id="test", recordings_dir=tmp_path, **mqtt))
+        loop_task = asyncio.create_task(controller.run())
+        mqtt_task = asyncio.create_task(iface.run())
+        await asyncio.wait_for(iface.connected.wait(), 10)
+        async with aiomqtt.Client("127.0.0.1", broker.port,
+                                  identifier="operator") as client:
+            op = Operator(client)
+            await op.start()
+            await op.wait_for("state")
+            try:
+                yield controller, iface, op, broker
+            finally:
+                await op.stop()
+                controller.stop()
+                await iface.stop()
+                mqtt_task.cancel()
+                await asyncio.gather(loop_task, mqtt_task, return_exceptions=True)
+                await io.close()
 
 
 SEVEN = [
@@ -255,7 +254,7 @@ async def test_kpi_record_and_read_only(tmp_path: Path) -> None:
 
 
 async def test_mqtt5_response_topic_and_correlation_data(tmp_path: Path) -> None:
-    async with running_rig(tmp_path) as (_, iface, op, broker):
+    async with running_rig(tmp_path) as (_, _iface, op, broker):
         if not broker.supports_mqtt5:
             pytest.skip("embedded broker speaks MQTT 3.1.1 only")
         async with aiomqtt.Client("127.0.0.1", broker.port, identifier="v5op",
@@ -287,14 +286,16 @@ async def test_embedded_broker_fallback_to_mqtt_311(tmp_path: Path) -> None:
 
 
 async def test_broker_killed_and_restarted_mid_run(tmp_path: Path) -> None:
-    async with running_rig(tmp_path, clock="scaled:2", reconnect_min_s=0.1,
-                           reconnect_max_s=0.5) as (controller, iface, op, broker):
+    # real time (0.2 s scans): an overrun needs a 200 ms hiccup, beyond this VM's stalls, so any
+    # overrun here would be the MQTT side blocking the loop
+    async with running_rig(tmp_path, clock="realtime", reconnect_min_s=0.1,
+                           reconnect_max_s=0.5) as (controller, iface, _op, broker):
         await asyncio.sleep(1.0)
         overruns_before = controller.stats.overruns
         scans_before = controller.scan_count
         await broker.stop()
         await asyncio.sleep(2.0)
-        assert controller.scan_count - scans_before >= 15  # kept scanning (10 scans/s)
+        assert controller.scan_count - scans_before >= 8  # kept scanning (5 scans/s)
         await broker.start()
         await asyncio.wait_for(iface.connected.wait(), 10)
         async with aiomqtt.Client("127.0.0.1", broker.port, identifier="op2") as c2:

@@ -119,6 +119,15 @@ def test_sched_fifo_applied_calls_the_os(monkeypatch: pytest.MonkeyPatch) -> Non
     assert calls == [(0, os.SCHED_FIFO, 7)]
 
 
+def test_timer_slack_is_not_needed_under_sched_fifo(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: None)
+    lines = apply_realtime(RealtimeOptions(sched_fifo_priority=5, timer_slack_ns=1))
+    assert lines == [
+        "applied: SCHED_FIFO priority 5",
+        "not needed: timer slack (the kernel gives a SCHED_FIFO thread none)",
+    ]
+
+
 def test_affinity_to_the_allowed_cpus_is_applied() -> None:
     allowed = os.sched_getaffinity(0)
     lines = apply_realtime(RealtimeOptions(cpu_affinity=tuple(allowed)))
@@ -238,7 +247,8 @@ def test_gc_idle_collects_only_when_there_is_time() -> None:
     gc.set_threshold(100, 10, 10)
     policy = GcPolicy(RealtimeOptions(gc="idle", gc_idle_min_s=0.001))
     policy.after_startup()
-    assert not gc.isenabled() and gc.get_freeze_count() > 0
+    assert gc.isenabled() and gc.get_freeze_count() > 0
+    assert gc.get_threshold() == (100 * 2 * 20, 10, 10)  # automatic: a safety net only
     ref = make_cycles(300)  # > threshold 0: a young collection is due
     assert ref() is not None and gc.get_count()[0] > 100
     assert policy.idle(0.0005) is None  # not enough idle time: nothing runs
@@ -247,7 +257,18 @@ def test_gc_idle_collects_only_when_there_is_time() -> None:
     assert gen is not None and ref() is None  # collected in idle time
     assert policy.idle(0.5) is None  # nothing due any more
     policy.restore()
-    assert gc.isenabled()
+    assert gc.get_threshold() == (100, 10, 10) and gc.get_freeze_count() == 0
+
+
+def test_gc_idle_without_idle_calls_still_collects() -> None:
+    gc.set_threshold(100, 10, 10)
+    policy = GcPolicy(RealtimeOptions(gc="idle", gc_idle_force_factor=2))
+    policy.after_startup()
+    first = Node()
+    ref = weakref.ref(first)
+    del first
+    make_cycles(1000)  # past the safety-net threshold (400): the automatic collector runs
+    assert ref() is None
 
 
 def test_gc_idle_full_collections_need_more_time() -> None:
@@ -269,9 +290,10 @@ def test_gc_idle_forces_a_young_collection_without_idle_time() -> None:
     gc.set_threshold(100, 10, 10)
     policy = GcPolicy(RealtimeOptions(gc="idle", gc_idle_force_factor=3))
     policy.after_startup()
-    make_cycles(200)
+    make_cycles(150)
     assert policy.idle(0.0) is None  # over the threshold, under 3x: waits for idle time
-    ref = make_cycles(400)
+    ref = make_cycles(200)  # over 3x, under the safety net (600)
+    assert ref() is not None
     assert policy.idle(0.0) == 0 and ref() is None
     assert policy.stats.forced == 1
 
@@ -279,4 +301,19 @@ def test_gc_idle_forces_a_young_collection_without_idle_time() -> None:
 def test_gc_policy_before_startup_is_inert() -> None:
     policy = GcPolicy(RealtimeOptions(gc="idle"))
     make_cycles(2000)
-    assert policy.idle(1.0) is None and gc.isenabled()
+    assert policy.idle(1.0) is None and gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_recommended_options_need_no_privilege() -> None:
+    lines: list[str] = []
+
+    def body() -> None:  # a throw-away thread: the slack change dies with it
+        lines.extend(apply_realtime(realtime.RECOMMENDED))
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    assert [line.split(":")[0] for line in lines] == (
+        ["applied", "planned"] if sys.platform.startswith("linux") else ["refused", "planned"]
+    )
+    assert gc.isenabled() and gc.get_freeze_count() == 0  # freezing waits for after_startup()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import shutil
@@ -155,7 +156,7 @@ async def test_sd_notify_ready_and_watchdog_pets_stop_when_the_loop_stalls(tmp_p
     assert len(pets) >= 10
     during = [t for t in pets if stall["start"] < t < stall["end"]]
     assert during == []
-    gaps = [b - a for a, b in zip(pets, pets[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(pets)]
     assert max(gaps) >= 0.75  # the pets stopped while the loop was stalled...
     assert any(t > stall["end"] for t in pets)  # ...and resumed after it
     assert texts[-1] == "STOPPING=1"

@@ -327,7 +327,7 @@ class DEFIR(_FIRBase):
 
     def _step(self, u: Array, e: Array) -> Array:
         self._shift(u)
-        return np.sum(self.w * self.x, axis=1)
+        return np.asarray(np.sum(self.w * self.x, axis=1), dtype=np.float64)
 
 
 class LMSFIRParams(BlockParams):
@@ -394,7 +394,7 @@ class LMSFIR(_FIRBase):
         self.w = self.w + mu * (e / norm)[:, None] * x - leak * (self.w - self.w0)
         wmax = self.p["w_max"][:, None]
         self.w = np.clip(self.w, -wmax, wmax)
-        return v
+        return np.asarray(v, dtype=np.float64)
 
     def steady_input(self, v: Array) -> Array:
         v_a = as_batch(v, self.batch, "v")

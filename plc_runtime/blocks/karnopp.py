@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import Field
 
 from .params import Array, BlockParamError
-from .stiction import StictionModel, StictionParamsBase
+from .stiction import BoolArray, StictionModel, StictionParamsBase
 
 
 @dataclass(frozen=True)
@@ -109,5 +109,5 @@ class Karnopp(StictionModel):
         self.x, self.v = x, v
         self.y = x / stroke * 100.0
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         pass  # the physics handles the travel limits

@@ -21,11 +21,12 @@ from __future__ import annotations
 from typing import ClassVar, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field, model_validator
 
 from .params import Array, BlockParams, as_batch, batch_params
 
-Percent = Field(ge=0.0, le=100.0)
+BoolArray = NDArray[np.bool_]
 
 
 def sgn(x: Array, eps: Array | float = 0.0) -> Array:
@@ -65,7 +66,7 @@ class StictionModel:
     def step(self, u: Array) -> Array:
         u = np.clip(as_batch(u, self.batch, "u"), 0.0, 100.0)
         self._step(u)
-        if self.params.saturate_to_bound:
+        if self.params.saturate_to_bound:  # type: ignore[attr-defined]
             lo = u <= 0.0
             hi = u >= 100.0
             if lo.any() or hi.any():
@@ -78,7 +79,7 @@ class StictionModel:
     def _step(self, u: Array) -> None:
         raise NotImplementedError
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         raise NotImplementedError
 
 
@@ -98,7 +99,7 @@ class NoStiction(StictionModel):
     def _step(self, u: Array) -> None:
         self.y = u.copy()
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         pass
 
 
@@ -151,7 +152,7 @@ class Kano(StictionModel):
         self.du_prev = du_z
         self.u_prev = u
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         at = lo | hi
         bound = np.where(lo, 0.0, 100.0)
         self.y = np.where(at, bound, self.y)
@@ -211,7 +212,7 @@ class He(StictionModel):
         self.u_r = np.where(slip, s * fd, cum)
         self.u_prev = u
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         # the residual a slip in that direction leaves: sign(cum)*fd (with fd < 0: overshoot)
         fd = self.p["fd"]
         self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
@@ -271,7 +272,7 @@ class Choudhury(StictionModel):
         self.s_prev = s
         self.x_prev = x
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         at = lo | hi
         bound = np.where(lo, 0.0, 100.0)
         self.y = np.where(at, bound, self.y)
@@ -325,7 +326,7 @@ class TwoLayer(StictionModel):
         self.stopped = ~moving
         self.u_prev = u
 
-    def _rest_at_bound(self, lo: Array, hi: Array) -> None:
+    def _rest_at_bound(self, lo: BoolArray, hi: BoolArray) -> None:
         fd = self.p["fd"]
         at = lo | hi
         self.y = np.where(lo, 0.0, np.where(hi, 100.0, self.y))
