@@ -23,7 +23,7 @@ from pydantic_settings import (
 from drivers.modbus_io import ModbusIOConfig
 
 from .mqtt import MqttConfig
-from .realtime import RealtimeOptions
+from .realtime import RECOMMENDED, RealtimeOptions
 from .runtime import RuntimeConfig
 
 
@@ -64,7 +64,8 @@ class ServiceConfig(BaseSettings):
     hmi: HmiConfig = Field(default_factory=HmiConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
-    realtime: RealtimeOptions = Field(default_factory=RealtimeOptions)
+    # the service's default is what make bench measured to help: 1 ns timer slack, gc.freeze()
+    realtime: RealtimeOptions = Field(default_factory=lambda: RECOMMENDED)
 
     @classmethod
     def settings_customise_sources(

@@ -131,6 +131,12 @@ class ScanScheduler:
         self.stats.add(lateness)
         return lateness
 
+    def time_left(self) -> float:
+        """Seconds until the next scan's deadline (0 in lockstep or before the first scan)."""
+        if self.period == 0 or self.t0 is None:
+            return 0.0
+        return max(0.0, self.t0 + self.slot * self.period - self.now())
+
     def scan_done(self, started: float) -> None:
         """Record a scan's duration (call with the time the scan body started)."""
         if self.stats._duration.maxlen:

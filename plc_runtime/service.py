@@ -66,6 +66,9 @@ class Service:
         self.controller = controller
         controller.listeners.append(self._on_scan)
         gc_policy = GcPolicy(cfg.realtime)
+        if cfg.realtime.gc == "idle":  # collect in the idle time after each scan
+            sched = controller.scheduler
+            controller.listeners.append(lambda _s: gc_policy.idle(sched.time_left()))
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.stop)
