@@ -3,47 +3,24 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import subprocess
+import sys
 import time
-from collections.abc import AsyncIterator, Callable
-from contextlib import asynccontextmanager
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
 from plc_runtime.changes import CompensatorChange, SetpointChange, StictionChange
-from plc_runtime.runtime import BlockSpec, Controller, RuntimeConfig, SafeAction, ScanSample
+from plc_runtime.runtime import BlockSpec, SafeAction, ScanSample
 from sim_rig.scenarios import get_scenario, thesis_params
 from sim_rig.slave import ClockSpec, SimulatedRig, SlaveConfig
 from sim_rig.study import StudySettings, compare
 
-KANO_US = {"S": 45.0, "J": 15.0}
+from hil import KANO_US, rig_and_controller
+
 KNOCKER_US = thesis_params("kano", "undershoot")["knocker"]
-
-
-@asynccontextmanager
-async def rig_and_controller(
-    clock: str,
-    seed: int = 1,
-    start_level: float | None = 12.0,
-    on_scan: Callable[[ScanSample], None] | None = None,
-    **config: object,
-) -> AsyncIterator[tuple[SimulatedRig, Controller, ModbusIODevice]]:
-    slave = SlaveConfig(
-        port=0, clock=ClockSpec.parse(clock), seed=seed, initial_level_cm=start_level
-    )
-    async with SimulatedRig(slave) as rig:
-        io = ModbusIODevice(ModbusIOConfig(port=rig.port, timeout_s=0.2), seed=seed)
-        await io.connect()
-        controller = Controller(
-            io,
-            RuntimeConfig(clock=clock, **config),  # type: ignore[arg-type]
-            on_scan=on_scan,
-        )
-        try:
-            yield rig, controller, io
-        finally:
-            await io.close()
 
 
 async def test_no_stiction_settles_at_15_cm() -> None:
@@ -209,3 +186,30 @@ async def test_overruns_are_counted_and_statistics_are_plausible() -> None:
     assert 0 <= h["lateness_p50_ms"] < 5.0
     assert h["scan_duration_max_ms"] >= 250.0
     assert h["lateness_max_ms"] < 50.0  # the schedule skipped ahead instead of bursting
+
+
+async def test_run_cli_against_the_slave_records_and_reports(tmp_path: Path) -> None:
+    """The README's first command line, end to end: plc-runtime run against the slave over TCP,
+    a recording, and the study CLI computing the Table 7.9 metrics from that recording."""
+    rec = tmp_path / "run.csv"
+    async with SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=1,
+                                        initial_level_cm=12.0)) as rig:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "plc_runtime.cli", "run", "--modbus", f"127.0.0.1:{rig.port}",
+            "--clock", "lockstep", "--duration", "400", "--stiction", "kano:S=45,J=15",
+            "--compensator", "knocker:a=30,tau_s=3.3,period_s=6.67", "--record", str(rec),
+            "--json", stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        out, err = await asyncio.wait_for(proc.communicate(), 120)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    report = json.loads(out)
+    assert report["health"]["scans"] == 2000
+    assert report["state"]["compensator"]["name"] == "knocker"
+    assert report["state"]["stiction"] == {"model": "kano", "params": {"S": 45.0, "J": 15.0}}
+    assert report["kpi"]["samples"] == 1000
+    study = subprocess.run([sys.executable, "-m", "sim_rig.cli", "study", "--recording", str(rec),
+                            "--json"], capture_output=True, text=True, check=True)
+    metrics = json.loads(study.stdout)["metrics"]
+    assert metrics["var"] == pytest.approx(report["kpi"]["var"], rel=1e-3)
+    bad = subprocess.run([sys.executable, "-m", "plc_runtime.cli", "run", "--stiction",
+                          "kano:S=45"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "J: Field required" in bad.stderr

@@ -10,8 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-from collections.abc import AsyncIterator, Callable
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,10 +19,9 @@ import pytest
 import pytest_asyncio
 from pydantic import ValidationError
 
-from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
 from plc_runtime import metrics
 from plc_runtime.changes import CompensatorChange, SetpointChange
-from plc_runtime.runtime import BlockSpec, Controller, RuntimeConfig, ScanSample
+from plc_runtime.runtime import BlockSpec, Controller, ScanSample
 from plc_runtime.tuning import (
     OnlineTuner,
     TuningConfig,
@@ -37,36 +35,12 @@ from plc_runtime.tuning import (
     search_space,
 )
 from sim_rig.scenarios import thesis_table_7_9
-from sim_rig.slave import ClockSpec, SimulatedRig, SlaveConfig
+from sim_rig.slave import SimulatedRig
 
-KANO_US = {"S": 45.0, "J": 15.0}
+from hil import KANO_US, rig_and_controller
+
 THESIS_DE_FIR_VAR_PCT = thesis_table_7_9()["de_fir"]["kano"]["undershoot"][2]  # 97.0249
 INCUMBENT = BlockSpec(name="de_fir", params={"weights": [0.5, 0.5]})
-
-
-@asynccontextmanager
-async def rig_and_controller(
-    clock: str,
-    seed: int = 1,
-    start_level: float | None = 12.0,
-    on_scan: Callable[[ScanSample], None] | None = None,
-    **config: object,
-) -> AsyncIterator[tuple[SimulatedRig, Controller, ModbusIODevice]]:
-    slave = SlaveConfig(
-        port=0, clock=ClockSpec.parse(clock), seed=seed, initial_level_cm=start_level
-    )
-    async with SimulatedRig(slave) as rig:
-        io = ModbusIODevice(ModbusIOConfig(port=rig.port, timeout_s=0.2), seed=seed)
-        await io.connect()
-        controller = Controller(
-            io,
-            RuntimeConfig(clock=clock, **config),
-            on_scan=on_scan,
-        )
-        try:
-            yield rig, controller, io
-        finally:
-            await io.close()
 
 
 # ---- pieces --------------------------------------------------------------------------------
