@@ -78,8 +78,10 @@ class Recorder:
                 break
             assert self._writer is not None and self._file is not None
             row = item if isinstance(item, tuple) else ()
+            # time to the millisecond at any run length; signals to 6 significant digits
             self._writer.writerow(
-                [f"{v:.6g}" if isinstance(v, float) else v for v in row]
+                [f"{v:.3f}" if i == 0 else f"{v:.6g}" if isinstance(v, float) else v
+                 for i, v in enumerate(row)]
             )
             self.written += 1
             if self.max_bytes and self._file.tell() >= self.max_bytes:

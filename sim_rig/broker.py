@@ -43,7 +43,8 @@ async def _wait_port(port: int, timeout: float = 10.0) -> None:
 
 class LocalBroker:
     def __init__(self, kind: Literal["auto", "mosquitto", "amqtt"] = "auto",
-                 port: int | None = None) -> None:
+                 port: int | None = None, users: dict[str, str] | None = None) -> None:
+        """``users``: username -> password; mosquitto then refuses anonymous clients."""
         if kind == "auto":
             kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
         self.kind: Literal["mosquitto", "amqtt"] = kind
@@ -52,6 +53,11 @@ class LocalBroker:
         self._proc: subprocess.Popen[bytes] | None = None
         self._amqtt: Any = None
         self._dir = tempfile.TemporaryDirectory(prefix="tankrig-broker-")
+        # mosquitto started as root drops to its own user: it must be able to read this folder
+        Path(self._dir.name).chmod(0o755)
+        self.users = users or {}
+        if self.users and self.kind != "mosquitto":
+            raise ValueError("authenticated test brokers need mosquitto")
 
     @property
     def supports_mqtt5(self) -> bool:
@@ -60,9 +66,17 @@ class LocalBroker:
     async def start(self) -> None:
         if self.kind == "mosquitto":
             conf = Path(self._dir.name) / "mosquitto.conf"
+            auth = "allow_anonymous true\n"
+            if self.users:
+                pw = Path(self._dir.name) / "passwd"
+                pw.write_text("", encoding="utf-8")
+                for user, password in self.users.items():
+                    subprocess.run(["mosquitto_passwd", "-b", str(pw), user, password],
+                                   check=True, capture_output=True)
+                auth = f"allow_anonymous false\npassword_file {pw}\n"
             conf.write_text(
-                f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-                "log_dest none\n", encoding="utf-8")
+                f"listener {self.port} 127.0.0.1\n{auth}persistence false\nlog_dest none\n",
+                encoding="utf-8")
             exe = shutil.which("mosquitto")
             assert exe is not None
             self._proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL,

@@ -1,0 +1,68 @@
+"""Recording: append-safe CSV with rotation, readable after the process is killed (issue 5)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from plc_runtime.recorder import COLUMNS, Recorder, read_recording
+
+
+def _row(i: int) -> tuple[float, int, float, float, float, float, float, float, str, str, str,
+                          str, str]:
+    return (i * 0.2, i, 15.0, 15.0 + 0.01 * i, 17.5, 22.0, 23.0, 22.5, "good", "", "auto",
+            "none", "kano")
+
+
+def test_rotation_keeps_backups_and_every_file_is_readable(tmp_path: Path) -> None:
+    path = tmp_path / "run.csv"
+    rec = Recorder(path, max_bytes=2000, backups=2)
+    for i in range(200):
+        rec.record(_row(i))
+    rec.close()
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == ["run.csv", "run.csv.1", "run.csv.2"]
+    for f in files:
+        assert f.read_text().splitlines()[0] == ",".join(COLUMNS)
+        assert len(read_recording(f).time_s) > 0
+    assert rec.written == 200 and rec.dropped == 0
+    # the newest rows are in run.csv, the oldest kept in run.csv.2
+    assert read_recording(path).time_s[-1] == 39.8
+    assert read_recording(tmp_path / "run.csv.2").time_s[0] < read_recording(path).time_s[0]
+
+
+def test_a_full_queue_drops_rows_instead_of_blocking(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.csv", queue_size=10)
+    t0 = time.perf_counter()
+    for i in range(20_000):
+        rec.record(_row(i))
+    assert time.perf_counter() - t0 < 5.0  # generous: the point is it never waits for the disk
+    rec.close()
+    assert rec.written + rec.dropped == 20_000
+
+
+def test_a_killed_writer_leaves_a_readable_file(tmp_path: Path) -> None:
+    path = tmp_path / "killed.csv"
+    code = (
+        "import sys, time\n"
+        "from plc_runtime.recorder import Recorder\n"
+        f"rec = Recorder({str(path)!r})\n"
+        "i = 0\n"
+        "while True:\n"
+        "    rec.record((i * 0.2, i, 15.0, 15.1, 17.5, 22.0, 23.0, 22.5, 'good', '', 'auto',"
+        " 'none', 'kano'))\n"
+        "    i += 1\n"
+        "    if i == 500: print('ready', flush=True)\n"
+        "    time.sleep(0.0005)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(5)
+    rec = read_recording(path)
+    assert len(rec.time_s) >= 400
+    assert list(rec.time_s[:3]) == [0.0, 0.2, 0.4]
