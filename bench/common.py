@@ -20,7 +20,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 REPO = Path(__file__).resolve().parent.parent
-SKIPPED_MQTT = "skipped: needs the MQTT interface/service"
 
 
 def conditions(
@@ -64,7 +63,7 @@ class Entry:
         return d
 
 
-def skipped(name: str, reason: str = SKIPPED_MQTT, unit: str = "") -> Entry:
+def skipped(name: str, reason: str, unit: str = "") -> Entry:
     print(f"{name}: {reason}", flush=True)
     return Entry(name, None, unit, None, None, conditions(), note=reason, status="skipped")
 

@@ -12,13 +12,17 @@ baseline_value``), with the conditions it was measured under. Sections:
   without, and the ones that help together (:mod:`bench.options`);
 * ``compute`` — chain scan at batch 1, batch simulator per loop-step, one DE tuning, the full
   thesis table vs a scalar pure-Python loop (:mod:`bench.compute`);
-* ``mqtt``, ``service`` — placeholders until the MQTT interface and the service exist.
+* ``mqtt``    — MQTT command -> applied latency of the real service (``plc-runtime run``) at
+  5/100 Hz vs a plain publish -> subscribe echo through the same broker;
+* ``service`` — CPU and RSS of the service process (controller + MQTT) at 5/100 Hz vs the same
+  service without MQTT (:mod:`bench.mqtt_bench` for both).
 
 Examples::
 
     python -m bench.run --out bench/results.json                 # everything (~6-7 min)
     python -m bench.run --scan-seconds 10 --option-seconds 4     # quicker
     python -m bench.run --only compute --only modbus --out /tmp/r.json
+    python -m bench.run --only mqtt --only service --out /tmp/r.json   # ~2.5 min
 """
 
 from __future__ import annotations
@@ -39,8 +43,8 @@ from typing import Any
 
 from plc_runtime import realtime
 
-from . import compute, modbus_bench, options, scan_timing
-from .common import SKIPPED_MQTT, Entry, conditions, skipped
+from . import compute, modbus_bench, mqtt_bench, options, scan_timing
+from .common import Entry, conditions
 
 SECTIONS = ("modbus", "scan", "options", "compute", "mqtt", "service")
 
@@ -74,6 +78,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--option-rate", type=float, default=100.0, help="their scan rate, Hz")
     p.add_argument(
         "--option-rounds", type=int, default=2, help="ABBA rounds of stock/uvloop (default 2)"
+    )
+    p.add_argument(
+        "--mqtt-seconds",
+        type=float,
+        default=None,
+        help="time budget per rate of the MQTT command latency: about one command per scan "
+        "period, 50-1000 commands (default 40; 12 with --quick)",
+    )
+    p.add_argument(
+        "--service-seconds",
+        type=float,
+        default=None,
+        help="measured window of the service CPU/RSS per rate (default 30; 10 with --quick)",
     )
     p.add_argument(
         "--quick", action="store_true", help="shorter compute and Modbus runs, no full thesis table"
@@ -233,6 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
     io_floor: list[float] = []
+    mqtt_seconds = args.mqtt_seconds or (12.0 if args.quick else 40.0)
+    service_seconds = args.service_seconds or (10.0 if args.quick else 30.0)
 
     def do_modbus() -> list[Entry]:
         out = modbus_bench.run(args.quick)
@@ -259,17 +278,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return compute.run(args.quick)
 
     def do_mqtt() -> list[Entry]:
-        return [
-            skipped(f"mqtt.command_to_applied.{r}.p99", SKIPPED_MQTT, "ms")
-            for r in ("5hz", "100hz")
-        ]
+        out, raw = mqtt_bench.run_latency(mqtt_seconds)
+        details["mqtt"] = raw
+        return out
 
     def do_service() -> list[Entry]:
-        return [
-            skipped(f"service.{r}.{m}", SKIPPED_MQTT, u)
-            for r in ("5hz", "100hz")
-            for m, u in (("cpu", "% of one core"), ("rss", "MB"))
-        ]
+        out, raw = mqtt_bench.run_service(service_seconds, concurrent=not args.sequential)
+        details["service"] = raw
+        return out
 
     table: dict[str, Callable[[], list[Entry]]] = {
         "modbus": do_modbus,
@@ -307,6 +323,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "option_rate_hz": args.option_rate,
             "option_rounds": args.option_rounds,
             "quick": args.quick,
+            "mqtt_seconds": mqtt_seconds,
+            "service_seconds": service_seconds,
         },
         "entries": [e.as_dict() for e in entries],
         "failures": failures,

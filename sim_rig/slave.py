@@ -61,6 +61,7 @@ from drivers.registers import (
     truth_valve_word,
 )
 from drivers.transmitter import EPConverter, LevelCalibration
+from plc_runtime.scheduler import ClockMode as RuntimeClock
 from sim_rig.faults import FaultInjector, FaultKind, FaultSpec
 from sim_rig.plant import LevelTransmitter, TankParams, TankPlant, TransmitterParams
 
@@ -108,20 +109,10 @@ class ClockSpec(BaseModel):
     @classmethod
     def parse(cls, text: str) -> ClockSpec:
         """``realtime`` | ``lockstep`` | ``scaled:N``."""
-        name, _, factor = text.strip().lower().partition(":")
-        try:
-            mode = ClockMode(name)
-        except ValueError:
-            raise ValueError(
-                f"bad clock {text!r}; expected realtime, scaled:N or lockstep"
-            ) from None
-        if mode is ClockMode.SCALED:
-            if not factor:
-                raise ValueError("scaled clock needs a factor, e.g. scaled:50")
-            return cls(mode=mode, factor=float(factor))
-        if factor:
-            raise ValueError(f"clock {name} takes no factor")
-        return cls(mode=mode)
+        # one parser for the runtime and the slave, so both read --clock the same way
+        parsed = RuntimeClock.parse(text)
+        mode = ClockMode(parsed.kind)
+        return cls(mode=mode, factor=parsed.factor) if mode is ClockMode.SCALED else cls(mode=mode)
 
     def wall_s(self, sim_s: float) -> float:
         """Wall seconds for ``sim_s`` simulated seconds (1:1 except in scaled mode)."""
