@@ -125,6 +125,12 @@ class TuningConfig(BaseModel):
         None, ge=0, le=1_000_000,
         description="scans measured before tuning with the incumbent (None: window_scans; 0: none)",
     )
+    shortlist: int = Field(
+        3, ge=1, le=20,
+        description="the best N candidates (by their DE score) are each verified over "
+        "verify_scans and the best verified one is applied: one short window can flatter a "
+        "candidate on a stick-slip loop (1: apply DE's best directly)",
+    )
     verify_scans: int | None = Field(
         None, ge=0, le=1_000_000,
         description="scans measured with the result after settle_scans (None: window_scans)",
@@ -565,6 +571,8 @@ class OnlineTuner:
         self._queued: tuple[NDArray[np.float64], concurrent.futures.Future[float]] | None = None
         self._best: CandidateRecord | None = None
         self._final_params: dict[str, Any] | None = None
+        self._shortlist: list[CandidateRecord] | None = None  # still to verify
+        self._verified: list[tuple[CandidateRecord, dict[str, float]]] = []
         self._expected: BlockSpec | None = None  # the compensator the tuner last put in place
         self._count = 0
         self._acc = WindowAccumulator(self.config.stem_threshold_pct)
@@ -831,8 +839,28 @@ class OnlineTuner:
         elif phase == "verify":
             self._acc.add(error, sample.command_pct, sample.stem_pct)
             if self._count >= c.verify:
-                self.verification = self._acc.metrics()
-                self._finish("done", None, restore=False)
+                self._verified_one(self._acc.metrics())
+
+    def _verified_one(self, m: dict[str, float]) -> None:
+        """A verification window is complete: verify the next shortlisted candidate, or apply
+        the best verified one (re-verified if it is not the one just measured, so that the
+        reported verification is the loop's last window), or finish."""
+        if self._shortlist is not None:
+            assert self._best is not None
+            self._verified.append((self._best, m))
+            self._emit("verified", message=f"{self._best.params}: ISE {m['ise']:.4g}")
+            if self._shortlist:
+                self._best = self._shortlist.pop(0)
+                self._apply_final(self._best.params)
+                return
+            chosen, _ = min(self._verified, key=lambda rm: rm[1]["ise"])
+            self._shortlist = None
+            if chosen is not self._best:
+                self._best = chosen
+                self._apply_final(chosen.params)
+                return
+        self.verification = m
+        self._finish("done", None, restore=False)
 
     def _installed(self, ack: Ack, sample: ScanSample) -> bool:
         """Our submitted change reached the loop (or failed to); False: stop this scan here."""
@@ -975,7 +1003,26 @@ class OnlineTuner:
         if best is None:
             self._finish("failed", "no candidate stayed inside the safety envelope", restore=True)
             return
+        if self.config.verify > 0 and self.config.shortlist > 1:
+            self._shortlist = self._top_candidates(self.config.shortlist)
+            self._verified = []
+            best = self._shortlist.pop(0)
+        self._best = best
         self._apply_final(best.params)
+
+    def _top_candidates(self, n: int) -> list[CandidateRecord]:
+        """The n best measured candidates with distinct parameters, best first."""
+        seen: set[str] = set()
+        out: list[CandidateRecord] = []
+        for rec in sorted((r for r in self.history if not r.failed and math.isfinite(r.score)),
+                          key=lambda r: r.score):
+            key = json.dumps(rec.params, sort_keys=True)
+            if key not in seen:
+                seen.add(key)
+                out.append(rec)
+            if len(out) == n:
+                break
+        return out
 
     def _worker_failed(self, exc: BaseException) -> None:
         if self._phase in ("finishing", "finished"):

@@ -98,11 +98,10 @@ class KanoRun:
 
 # The thesis' DE settings (population 20, 10 generations, F = CR = 0.5, weights in [-5, 5], 4
 # taps) with a 300-scan (60 s) window and 100 scans (20 s) of settling per candidate: 220
-# candidates, 88 000 scans, ~50 s here. Seed 1: with seed 0 DE settles on weights whose short
-# windows scored well by luck and that verify at only 93.8 % (DE never re-measures its best; see
-# docs/tuning.md, "Known limitation").
+# candidates, 88 000 scans, ~50 s here; the 3 best are verified over 1000 scans before one is
+# applied (without that, seed 0 applied weights a lucky window flattered: 93.7 %).
 KANO_CONFIG = TuningConfig(
-    population=20, generations=10, F=0.5, CR=0.5, seed=1, window_scans=300, settle_scans=100,
+    population=20, generations=10, F=0.5, CR=0.5, seed=0, window_scans=300, settle_scans=100,
     baseline_scans=0, verify_scans=1000,
 )
 
