@@ -222,8 +222,11 @@ def _explain(exc: ValidationError) -> str:
 
 def schema() -> dict[str, Any]:
     """The retained ``schema`` document: command bodies and every block's parameter model."""
+    from .tuning import TuningConfig
+
     return {
         "commands": {name: m.model_json_schema() for name, m in COMMANDS.items()},
+        "tuning": TuningConfig.model_json_schema(),
         "compensators": {n: compensator_params_model(n).model_json_schema() for n in COMPENSATORS},
         "stiction_models": {n: stiction_params_model(n).model_json_schema()
                             for n in STICTION_MODELS},

@@ -85,7 +85,19 @@ class MqttConfig(BaseModel):
 
 
 def _dumps(obj: Any) -> str:
-    return json.dumps(obj, default=_json_default, allow_nan=False, separators=(",", ":"))
+    """Strict JSON for every payload: non-finite numbers (a measurement cut short) become null."""
+    return json.dumps(_finite_only(obj), default=_json_default, allow_nan=False,
+                      separators=(",", ":"))
+
+
+def _finite_only(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_only(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_only(v) for v in obj]
+    return obj
 
 
 def _json_default(o: Any) -> Any:

@@ -116,7 +116,11 @@ class Service:
         from .mqtt import MqttConfig
 
         server = HmiServer(MqttConfig(**mqtt_cfg), cfg.hmi.host, cfg.hmi.port)
-        await server.start()
+        try:
+            await server.start()
+        except OSError as exc:  # the loop must run even when the HMI cannot
+            log.error("HMI not started", host=cfg.hmi.host, port=cfg.hmi.port, error=str(exc))
+            return None
         log.info("HMI", url=server.url)
         return server
 
