@@ -68,9 +68,15 @@ class ModbusIODevice:
 
     def _new_client(self) -> AsyncModbusTcpClient:
         c = self.config
-        return AsyncModbusTcpClient(c.host, port=c.port, timeout=c.timeout_s, retries=0,
-                                    reconnect_delay=0, reconnect_delay_max=0,
-                                    trace_connect=self._on_connection_change)
+        return AsyncModbusTcpClient(
+            c.host,
+            port=c.port,
+            timeout=c.timeout_s,
+            retries=0,
+            reconnect_delay=0,
+            reconnect_delay_max=0,
+            trace_connect=self._on_connection_change,
+        )
 
     def _on_connection_change(self, connected: bool) -> None:
         # pymodbus leaves a request in flight until its timeout when the peer closes the
@@ -153,8 +159,11 @@ class ModbusIODevice:
             self._start_reconnect()
             return self.checker.failure(Quality.COMM_ERROR)
         try:
-            rr = await self._request(self._client.read_input_registers(
-                self.map.level_current_ir, count=1, device_id=self.map.unit_id))
+            rr = await self._request(
+                self._client.read_input_registers(
+                    self.map.level_current_ir, count=1, device_id=self.map.unit_id
+                )
+            )
         except ModbusException as exc:
             timeout = "timeout" in str(exc).lower() or "no response" in str(exc).lower()
             self._lost("read", exc)
@@ -178,9 +187,13 @@ class ModbusIODevice:
             self._start_reconnect()
             return False
         try:
-            wr = await self._request(self._client.write_register(
-                self.map.output_current_hr, self.output_word(command_pct),
-                device_id=self.map.unit_id))
+            wr = await self._request(
+                self._client.write_register(
+                    self.map.output_current_hr,
+                    self.output_word(command_pct),
+                    device_id=self.map.unit_id,
+                )
+            )
         except ModbusException as exc:
             self._lost("write", exc)
             return False

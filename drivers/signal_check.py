@@ -45,9 +45,13 @@ class SignalCheckParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     min_level_cm: float = Field(-1.5, ge=-200.0, le=200.0, description="below: empty/implausible")
-    max_level_cm: float = Field(32.5, ge=-200.0, le=200.0, description="above: overflow/implausible")
+    max_level_cm: float = Field(
+        32.5, ge=-200.0, le=200.0, description="above: overflow/implausible"
+    )
     frozen_scans: int = Field(
-        5, ge=0, le=1_000_000,
+        5,
+        ge=0,
+        le=1_000_000,
         description="this many repeats of one raw value => frozen (0: off; assumes a live, noisy"
         " input: the rig shows about 5 uA of noise, so 5 repeats in a row do not happen)",
     )
@@ -62,8 +66,9 @@ class SignalCheckParams(BaseModel):
 class SignalChecker:
     """Stateful validator: feed it every raw reading (or failure) in scan order."""
 
-    def __init__(self, calibration: LevelCalibration | None = None,
-                 params: SignalCheckParams | None = None) -> None:
+    def __init__(
+        self, calibration: LevelCalibration | None = None, params: SignalCheckParams | None = None
+    ) -> None:
         self.calibration = calibration or LevelCalibration()
         self.params = params or SignalCheckParams()
         self._last_raw: int | None = None

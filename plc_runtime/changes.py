@@ -64,8 +64,7 @@ class SafeActionChange(_Change):
 
 
 Change = Annotated[
-    CompensatorChange | StictionChange | SetpointChange | PIChange | ModeChange
-    | SafeActionChange,
+    CompensatorChange | StictionChange | SetpointChange | PIChange | ModeChange | SafeActionChange,
     Field(discriminator="kind"),
 ]
 
@@ -88,8 +87,9 @@ def prepare(change: BaseModel, dt: float, pi_params: PIParams) -> Prepared:
     """Validate ``change`` completely; raises :class:`ChangeRejectedError` with the reason."""
     try:
         if isinstance(change, CompensatorChange):
-            return Prepared(change, compensator=make_compensator(change.name, dt, 1,
-                                                                 **change.params))
+            return Prepared(
+                change, compensator=make_compensator(change.name, dt, 1, **change.params)
+            )
         if isinstance(change, StictionChange):
             return Prepared(change, stiction=make_stiction(change.model, 1, **change.params))
         if isinstance(change, PIChange):
@@ -101,8 +101,11 @@ def prepare(change: BaseModel, dt: float, pi_params: PIParams) -> Prepared:
             return Prepared(change, pi_params=given)
         if isinstance(change, ModeChange) and change.mode == "manual" and change.output_pct is None:
             return Prepared(change)
-        if isinstance(change, SafeActionChange) and change.action == "safe_output" \
-                and change.output_pct is None:
+        if (
+            isinstance(change, SafeActionChange)
+            and change.action == "safe_output"
+            and change.output_pct is None
+        ):
             raise ChangeRejectedError("safe_action: 'safe_output' needs output_pct")
         return Prepared(change)
     except ChangeRejectedError:

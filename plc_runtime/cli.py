@@ -58,28 +58,55 @@ def parse_hostport(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}") from None
 
 
+def add_loop_args(p: argparse.ArgumentParser) -> None:
+    """The options that say which I/O device and which loop (shared by run and tune)."""
+    p.add_argument(
+        "--modbus",
+        type=parse_hostport,
+        default=("127.0.0.1", 5020),
+        metavar="HOST:PORT",
+        help="I/O device (default 127.0.0.1:5020)",
+    )
+    p.add_argument("--clock", default="realtime", help="realtime | scaled:N | lockstep")
+    p.add_argument("--period", type=float, default=0.2, help="scan period, s (default 0.2)")
+    p.add_argument("--setpoint", type=float, default=15.0, help="level set-point, cm")
+    p.add_argument(
+        "--stiction",
+        type=parse_block,
+        default=BlockSpec(),
+        metavar="NAME:k=v,...",
+        help="soft stiction to inject, e.g. kano:S=45,J=15",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="plc-runtime", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the control loop against an I/O device")
-    run.add_argument("--modbus", type=parse_hostport, default=("127.0.0.1", 5020),
-                     metavar="HOST:PORT", help="I/O device (default 127.0.0.1:5020)")
-    run.add_argument("--clock", default="realtime", help="realtime | scaled:N | lockstep")
-    run.add_argument("--duration", type=float, default=None,
-                     help="stop after this many simulated seconds (default: run until Ctrl-C)")
-    run.add_argument("--period", type=float, default=0.2, help="scan period, s (default 0.2)")
-    run.add_argument("--setpoint", type=float, default=15.0, help="level set-point, cm")
-    run.add_argument("--stiction", type=parse_block, default=BlockSpec(),
-                     metavar="NAME:k=v,...", help="soft stiction, e.g. kano:S=45,J=15")
-    run.add_argument("--compensator", type=parse_block, default=BlockSpec(),
-                     metavar="NAME:k=v,...",
-                     help="compensator, e.g. knocker:a=30,tau_s=3.3,period_s=6.67")
+    add_loop_args(run)
+    run.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many simulated seconds (default: run until Ctrl-C)",
+    )
+    run.add_argument(
+        "--compensator",
+        type=parse_block,
+        default=BlockSpec(),
+        metavar="NAME:k=v,...",
+        help="compensator, e.g. knocker:a=30,tau_s=3.3,period_s=6.67",
+    )
     run.add_argument("--record", type=Path, help="record every scan to this CSV file")
     run.add_argument("--json", action="store_true", help="print the final report as JSON")
     run.add_argument("--log-level", default=None, help="debug | info | warning | error")
     run.add_argument("--config", type=Path, help="service configuration (TOML)")
-    run.add_argument("--mqtt", type=parse_hostport, metavar="HOST:PORT",
-                     help="connect to this MQTT broker (commands, telemetry)")
+    run.add_argument(
+        "--mqtt",
+        type=parse_hostport,
+        metavar="HOST:PORT",
+        help="connect to this MQTT broker (commands, telemetry)",
+    )
     run.add_argument("--rig-id", help="MQTT rig id (topics tankrig/<rig-id>/...)")
     run.add_argument("--hmi-port", type=int, help="serve the browser HMI on this port")
     check = sub.add_parser("check-config", help="validate a configuration file and print it")
@@ -87,8 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .tune_cli import add_tune_parser
 
     add_tune_parser(sub)
-    demo = sub.add_parser("demo", help="the whole rig on this machine: slave, broker, "
-                          "controller, an operator switching compensators over MQTT")
+    demo = sub.add_parser(
+        "demo",
+        help="the whole rig on this machine: slave, broker, "
+        "controller, an operator switching compensators over MQTT",
+    )
     demo.add_argument("--quick", action="store_true", help="a short run (under a minute)")
     demo.add_argument("--out", type=Path, default=Path("demo-output"), help="output folder")
     demo.add_argument("--speed", type=float, default=None, help="simulated s per wall s")
@@ -164,14 +194,18 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def _print_report(report: dict[str, Any]) -> None:
     h, k = report["health"], report["kpi"]
-    print(f"scans {h['scans']:.0f}, overruns {h['overruns']:.0f}, lateness p50/p99/max "
-          f"{h['lateness_p50_ms']:.3f}/{h['lateness_p99_ms']:.3f}/{h['lateness_max_ms']:.3f} ms, "
-          f"read errors {h['read_errors']}, write errors {h['write_errors']}, "
-          f"bad-quality scans {h['bad_quality_scans']}, alarms {h['alarms'] or 'none'}")
+    print(
+        f"scans {h['scans']:.0f}, overruns {h['overruns']:.0f}, lateness p50/p99/max "
+        f"{h['lateness_p50_ms']:.3f}/{h['lateness_p99_ms']:.3f}/{h['lateness_max_ms']:.3f} ms, "
+        f"read errors {h['read_errors']}, write errors {h['write_errors']}, "
+        f"bad-quality scans {h['bad_quality_scans']}, alarms {h['alarms'] or 'none'}"
+    )
     if k:
-        print(f"last {k['samples']:.0f} scans: ISE {k['ise']:.4f} cm², Var {k['var']:.4f} cm², "
-              f"max_e {k['max_e']:.3f} cm, E {k['energy']:.0f} %², stem movements "
-              f"{k['stem_movements']:.0f}, stem travel {k['stem_travel']:.1f} %")
+        print(
+            f"last {k['samples']:.0f} scans: ISE {k['ise']:.4f} cm², Var {k['var']:.4f} cm², "
+            f"max_e {k['max_e']:.3f} cm, E {k['energy']:.0f} %², stem movements "
+            f"{k['stem_movements']:.0f}, stem travel {k['stem_travel']:.1f} %"
+        )
     if report["record"]:
         print(f"recording: {report['record']}")
 

@@ -46,8 +46,9 @@ FILE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,100}$")
 
 
 class CommandError(ValueError):
-    def __init__(self, reason: str, command_id: str | None = None,
-                 reply_to: str | None = None) -> None:
+    def __init__(
+        self, reason: str, command_id: str | None = None, reply_to: str | None = None
+    ) -> None:
         super().__init__(reason)
         self.reason = reason
         self.command_id = command_id
@@ -181,7 +182,8 @@ def parse_command(name: str, payload: bytes) -> _Body:
     model = COMMANDS.get(name)
     if model is None:
         raise CommandError(
-            f"unknown command {name!r}; accepted: {', '.join(COMMANDS)}", cid, reply_to)
+            f"unknown command {name!r}; accepted: {', '.join(COMMANDS)}", cid, reply_to
+        )
     try:
         cmd = model.model_validate(body)
     except ValidationError as exc:
@@ -198,8 +200,9 @@ def _check_params(cmd: _Body, cid: str | None, reply_to: str | None) -> None:
         key = cmd.name if isinstance(cmd, CompensatorCmd) else cmd.model
         kind = "compensator" if isinstance(cmd, CompensatorCmd) else "stiction model"
         if key not in registry:
-            raise CommandError(f"unknown {kind} {key!r}; accepted: {', '.join(registry)}",
-                               cid, reply_to)
+            raise CommandError(
+                f"unknown {kind} {key!r}; accepted: {', '.join(registry)}", cid, reply_to
+            )
         for k, v in cmd.params.items():
             values = v if isinstance(v, list) else [v]
             for item in values:
@@ -208,8 +211,7 @@ def _check_params(cmd: _Body, cid: str | None, reply_to: str | None) -> None:
                 if isinstance(item, int | float) and not math.isfinite(item):
                     raise CommandError(f"params.{k}: must be finite", cid, reply_to)
                 if isinstance(item, dict | list):
-                    raise CommandError(f"params.{k}: nested values are not accepted",
-                                       cid, reply_to)
+                    raise CommandError(f"params.{k}: nested values are not accepted", cid, reply_to)
 
 
 def _explain(exc: ValidationError) -> str:
@@ -228,6 +230,7 @@ def schema() -> dict[str, Any]:
         "commands": {name: m.model_json_schema() for name, m in COMMANDS.items()},
         "tuning": TuningConfig.model_json_schema(),
         "compensators": {n: compensator_params_model(n).model_json_schema() for n in COMPENSATORS},
-        "stiction_models": {n: stiction_params_model(n).model_json_schema()
-                            for n in STICTION_MODELS},
+        "stiction_models": {
+            n: stiction_params_model(n).model_json_schema() for n in STICTION_MODELS
+        },
     }

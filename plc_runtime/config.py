@@ -31,7 +31,8 @@ class LoggingConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     level: Literal["debug", "info", "warning", "error"] = "info"
     format: Literal["auto", "json", "console"] = Field(
-        "auto", description="auto: console on a terminal, JSON lines otherwise (journald)")
+        "auto", description="auto: console on a terminal, JSON lines otherwise (journald)"
+    )
 
 
 class RecordingConfig(BaseModel):
@@ -54,7 +55,10 @@ class MqttSection(MqttConfig):
 
 class ServiceConfig(BaseSettings):
     model_config = SettingsConfigDict(
-        env_prefix="TANKRIG_", env_nested_delimiter="__", extra="forbid", frozen=True,
+        env_prefix="TANKRIG_",
+        env_nested_delimiter="__",
+        extra="forbid",
+        frozen=True,
         nested_model_default_partial_update=True,
     )
 
@@ -69,8 +73,11 @@ class ServiceConfig(BaseSettings):
 
     @classmethod
     def settings_customise_sources(
-        cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
-        env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         sources: tuple[PydanticBaseSettingsSource, ...] = (init_settings, env_settings)

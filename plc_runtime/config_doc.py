@@ -49,8 +49,9 @@ def _render(model: type[BaseModel], data: dict[str, Any], table: str, out: list[
     for name, value, desc in scalars:
         if desc:
             out.append(f"# {desc}")
-        out.append(f"# {name} = ...  (no default)" if value is None else
-                   f"{name} = {_value(value)}")
+        out.append(
+            f"# {name} = ...  (no default)" if value is None else f"{name} = {_value(value)}"
+        )
     for name, sub, value, desc in tables:
         if desc:
             out.append(f"\n# {desc}")

@@ -67,8 +67,9 @@ def stem_movements(position: ArrayLike, threshold: float = DEFAULT_STEM_THRESHOL
     count = np.zeros(n_batch)
     for k in range(1, n):
         xk = x[:, k]
-        ext = np.where(direction > 0, np.maximum(ext, xk),
-                       np.where(direction < 0, np.minimum(ext, xk), ext))
+        ext = np.where(
+            direction > 0, np.maximum(ext, xk), np.where(direction < 0, np.minimum(ext, xk), ext)
+        )
         up = (direction <= 0) & (xk - ext >= threshold)
         down = (direction >= 0) & (ext - xk >= threshold)
         flips = (up | down) & (direction != 0)
@@ -90,7 +91,9 @@ class WindowMetrics(TypedDict):
 
 
 def window_metrics(
-    error: ArrayLike, command: ArrayLike, position: ArrayLike,
+    error: ArrayLike,
+    command: ArrayLike,
+    position: ArrayLike,
     threshold: float = DEFAULT_STEM_THRESHOLD,
 ) -> dict[str, Array]:
     """All raw metrics of one window (batch-aware)."""

@@ -69,7 +69,8 @@ class MqttConfig(BaseModel):
     password: str | None = None
     tls: TLSConfig | None = None
     protocol: Literal["auto", "5", "3.1.1"] = Field(
-        "auto", description="auto: MQTT 5, falling back to 3.1.1 for brokers without it")
+        "auto", description="auto: MQTT 5, falling back to 3.1.1 for brokers without it"
+    )
     read_only: bool = Field(False, description="reject every command (monitoring only)")
     telemetry_every_scans: int = Field(5, ge=1, le=100_000, description="decimation")
     health_every_scans: int = Field(25, ge=1, le=1_000_000)
@@ -86,8 +87,9 @@ class MqttConfig(BaseModel):
 
 def _dumps(obj: Any) -> str:
     """Strict JSON for every payload: non-finite numbers (a measurement cut short) become null."""
-    return json.dumps(_finite_only(obj), default=_json_default, allow_nan=False,
-                      separators=(",", ":"))
+    return json.dumps(
+        _finite_only(obj), default=_json_default, allow_nan=False, separators=(",", ":")
+    )
 
 
 def _finite_only(obj: Any) -> Any:
@@ -145,16 +147,27 @@ class MqttInterface:
         if c.tls is not None:
             tls_context = ssl.create_default_context(cafile=str(c.tls.ca_file))
             if c.tls.cert_file is not None:
-                tls_context.load_cert_chain(str(c.tls.cert_file),
-                                            str(c.tls.key_file) if c.tls.key_file else None)
+                tls_context.load_cert_chain(
+                    str(c.tls.cert_file), str(c.tls.key_file) if c.tls.key_file else None
+                )
             if c.tls.insecure_skip_verify:
                 tls_context.check_hostname = False
-        protocol = (aiomqtt.ProtocolVersion.V311 if self._protocol == "3.1.1"
-                    else aiomqtt.ProtocolVersion.V5)  # "auto" tries 5 first
+        protocol = (
+            aiomqtt.ProtocolVersion.V311
+            if self._protocol == "3.1.1"
+            else aiomqtt.ProtocolVersion.V5
+        )  # "auto" tries 5 first
         return aiomqtt.Client(
-            c.host, c.port, username=c.username, password=c.password, will=will,
-            protocol=protocol, tls_context=tls_context, keepalive=c.keepalive_s,
-            identifier=f"tankrig-{c.rig_id}", timeout=5.0,
+            c.host,
+            c.port,
+            username=c.username,
+            password=c.password,
+            will=will,
+            protocol=protocol,
+            tls_context=tls_context,
+            keepalive=c.keepalive_s,
+            identifier=f"tankrig-{c.rig_id}",
+            timeout=5.0,
             max_queued_outgoing_messages=10_000,
         )
 
@@ -188,8 +201,12 @@ class MqttInterface:
                     self._protocol = "3.1.1"  # try the older protocol right away
                     self._fallback = True
                     continue
-                if not connected and getattr(self, "_fallback", False) and \
-                        self.config.protocol == "auto" and self.connections == 0:
+                if (
+                    not connected
+                    and getattr(self, "_fallback", False)
+                    and self.config.protocol == "auto"
+                    and self.connections == 0
+                ):
                     self._protocol = "auto"  # neither worked: the broker is down, start over
                 log.warning("MQTT connection lost", error=str(exc), retry_in_s=round(delay, 2))
             finally:
@@ -207,8 +224,13 @@ class MqttInterface:
         await client.publish(f"{p}/schema", _dumps(schema()), qos=1, retain=True)
         await self.publish_state(client)
         self.connected.set()
-        log.info("MQTT connected", host=self.config.host, port=self.config.port, prefix=p,
-                 protocol=self._protocol)
+        log.info(
+            "MQTT connected",
+            host=self.config.host,
+            port=self.config.port,
+            prefix=p,
+            protocol=self._protocol,
+        )
 
     async def stop(self) -> None:
         """Publish ``offline`` and disconnect (clean shutdown; the will covers a crash)."""
@@ -216,8 +238,9 @@ class MqttInterface:
         client = self.client
         if client is not None:
             with contextlib.suppress(aiomqtt.MqttError):
-                await client.publish(f"{self.config.prefix}/status", b"offline", qos=1,
-                                     retain=True, timeout=1.0)
+                await client.publish(
+                    f"{self.config.prefix}/status", b"offline", qos=1, retain=True, timeout=1.0
+                )
         for t in list(self._tasks):
             t.cancel()
 
@@ -233,8 +256,9 @@ class MqttInterface:
         if client is None:
             return
         with contextlib.suppress(aiomqtt.MqttError):
-            await client.publish(f"{self.config.prefix}/state", _dumps(self.state()), qos=1,
-                                 retain=True)
+            await client.publish(
+                f"{self.config.prefix}/state", _dumps(self.state()), qos=1, retain=True
+            )
 
     def state(self) -> dict[str, Any]:
         s = self.controller.state()
@@ -262,30 +286,42 @@ class MqttInterface:
 
     def _kpi_payload(self, window: int | None) -> dict[str, Any]:
         st = self.controller.state()
-        return {"scan": self.controller.scan_count, "window": window or
-                self.controller.config.kpi_window, "compensator": st["compensator"],
-                "stiction": st["stiction"], "kpi": self.controller.kpi(window)}
+        return {
+            "scan": self.controller.scan_count,
+            "window": window or self.controller.config.kpi_window,
+            "compensator": st["compensator"],
+            "stiction": st["stiction"],
+            "kpi": self.controller.kpi(window),
+        }
 
     # ----------------------------------------------------------------- commands
 
     async def _handle(self, message: aiomqtt.Message) -> None:
         topic = str(message.topic)
         name = topic.rsplit("/cmd/", 1)[-1]
-        payload = message.payload if isinstance(message.payload, bytes) else \
-            str(message.payload).encode()
+        payload = (
+            message.payload if isinstance(message.payload, bytes) else str(message.payload).encode()
+        )
         props = message.properties
         response_topic = getattr(props, "ResponseTopic", None) if props else None
         correlation = getattr(props, "CorrelationData", None) if props else None
         try:
             cmd = parse_command(name, payload)
         except CommandError as exc:
-            await self._reply({"id": exc.command_id, "ok": False, "reason": exc.reason,
-                               "applied_at_scan": None}, exc.reply_to, response_topic,
-                              correlation)
+            await self._reply(
+                {"id": exc.command_id, "ok": False, "reason": exc.reason, "applied_at_scan": None},
+                exc.reply_to,
+                response_topic,
+                correlation,
+            )
             return
         if self.config.read_only:
-            await self._reply(Ack(cmd.id, False, "read-only mode: commands are not accepted")
-                              .as_dict(), cmd.reply_to, response_topic, correlation)
+            await self._reply(
+                Ack(cmd.id, False, "read-only mode: commands are not accepted").as_dict(),
+                cmd.reply_to,
+                response_topic,
+                correlation,
+            )
             return
         fut = self._acks.get(cmd.id)
         if fut is None:  # duplicate ids are answered with the first answer, applied once
@@ -306,8 +342,9 @@ class MqttInterface:
         change = cmd.change()
         tuning = self.tuner is not None and getattr(self.tuner, "running", False)
         if tuning and isinstance(change, CompensatorChange | StictionChange):
-            return Ack(cmd.id, False, "a tuning run is active: send cmd/tune_cancel first")\
-                .as_dict()
+            return Ack(
+                cmd.id, False, "a tuning run is active: send cmd/tune_cancel first"
+            ).as_dict()
         if change is not None:
             ack = await c.submit(change, None)
             ack = Ack(cmd.id, ack.ok, ack.reason, ack.applied_at_scan)
@@ -324,8 +361,9 @@ class MqttInterface:
             return {**Ack(cmd.id, True, None, c.scan_count).as_dict(), "kpi": payload["kpi"]}
         if isinstance(cmd, TuneCmd | TuneCancelCmd):
             if self.tuner is None:
-                return Ack(cmd.id, False, "online tuning is not available in this service")\
-                    .as_dict()
+                return Ack(
+                    cmd.id, False, "online tuning is not available in this service"
+                ).as_dict()
             result: dict[str, Any] = await self.tuner.handle(cmd, self)
             return result
         return Ack(cmd.id, False, f"command not handled: {type(cmd).__name__}").as_dict()
@@ -349,11 +387,20 @@ class MqttInterface:
         c.recorder = None
         await asyncio.to_thread(old.close)
         await self.publish_state()
-        return {**Ack(cmd.id, True, None, c.scan_count).as_dict(), "file": str(old.path),
-                "rows": old.written, "dropped": old.dropped}
+        return {
+            **Ack(cmd.id, True, None, c.scan_count).as_dict(),
+            "file": str(old.path),
+            "rows": old.written,
+            "dropped": old.dropped,
+        }
 
-    async def _reply(self, body: dict[str, Any], reply_to: str | None,
-                     response_topic: str | None, correlation: bytes | None) -> None:
+    async def _reply(
+        self,
+        body: dict[str, Any],
+        reply_to: str | None,
+        response_topic: str | None,
+        correlation: bytes | None,
+    ) -> None:
         client = self.client
         if client is None:
             return
@@ -370,8 +417,9 @@ class MqttInterface:
         if self.client is None:
             return
         with contextlib.suppress(aiomqtt.MqttError):
-            await self.client.publish(f"{self.config.prefix}/{subtopic}", _dumps(payload),
-                                      qos=0, retain=retain)
+            await self.client.publish(
+                f"{self.config.prefix}/{subtopic}", _dumps(payload), qos=0, retain=retain
+            )
 
 
 def _new_recorder(path: Path) -> Any:
@@ -381,10 +429,18 @@ def _new_recorder(path: Path) -> Any:
 
 
 def _sample_dict(s: ScanSample) -> dict[str, Any]:
-    return {"scan": s.scan, "t_s": round(s.time_s, 3), "sp_cm": s.sp_cm,
-            "pv_cm": _finite(s.pv_cm), "current_ma": _finite(s.current_ma), "op_pct": s.op_pct,
-            "command_pct": s.command_pct, "stem_pct": s.stem_pct, "quality": s.quality,
-            "alarms": list(s.alarms)}
+    return {
+        "scan": s.scan,
+        "t_s": round(s.time_s, 3),
+        "sp_cm": s.sp_cm,
+        "pv_cm": _finite(s.pv_cm),
+        "current_ma": _finite(s.current_ma),
+        "op_pct": s.op_pct,
+        "command_pct": s.command_pct,
+        "stem_pct": s.stem_pct,
+        "quality": s.quality,
+        "alarms": list(s.alarms),
+    }
 
 
 __all__ = ["COMMANDS", "MqttConfig", "MqttInterface", "TLSConfig"]

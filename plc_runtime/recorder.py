@@ -20,8 +20,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 COLUMNS = (
-    "time_s", "scan", "sp_cm", "pv_cm", "current_ma", "op_pct", "command_pct", "stem_pct",
-    "quality", "alarms", "mode", "compensator", "stiction",
+    "time_s",
+    "scan",
+    "sp_cm",
+    "pv_cm",
+    "current_ma",
+    "op_pct",
+    "command_pct",
+    "stem_pct",
+    "quality",
+    "alarms",
+    "mode",
+    "compensator",
+    "stiction",
 )
 
 Row = tuple[float, int, float, float, float, float, float, float, str, str, str, str, str]
@@ -29,8 +40,13 @@ _STOP = object()
 
 
 class Recorder:
-    def __init__(self, path: Path | str, max_bytes: int = 50_000_000, backups: int = 5,
-                 queue_size: int = 10_000) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        max_bytes: int = 50_000_000,
+        backups: int = 5,
+        queue_size: int = 10_000,
+    ) -> None:
         self.path = Path(path)
         self.max_bytes = max_bytes
         self.backups = backups
@@ -80,8 +96,10 @@ class Recorder:
             row = item if isinstance(item, tuple) else ()
             # time to the millisecond at any run length; signals to 6 significant digits
             self._writer.writerow(
-                [f"{v:.3f}" if i == 0 else f"{v:.6g}" if isinstance(v, float) else v
-                 for i, v in enumerate(row)]
+                [
+                    f"{v:.3f}" if i == 0 else f"{v:.6g}" if isinstance(v, float) else v
+                    for i, v in enumerate(row)
+                ]
             )
             self.written += 1
             if self.max_bytes and self._file.tell() >= self.max_bytes:
@@ -135,6 +153,13 @@ def read_recording(path: Path | str) -> Recording:
     def num(name: str) -> NDArray[np.float64]:
         return np.array([float(r[col[name]]) for r in rows])
 
-    return Recording(num("time_s"), num("sp_cm"), num("pv_cm"), num("op_pct"),
-                     num("command_pct"), num("stem_pct"), [r[col["quality"]] for r in rows],
-                     [r[col["compensator"]] for r in rows])
+    return Recording(
+        num("time_s"),
+        num("sp_cm"),
+        num("pv_cm"),
+        num("op_pct"),
+        num("command_pct"),
+        num("stem_pct"),
+        [r[col["quality"]] for r in rows],
+        [r[col["compensator"]] for r in rows],
+    )

@@ -79,8 +79,9 @@ class RuntimeConfig(BaseModel):
     period_s: float = Field(0.2, gt=0.0, le=60.0, description="scan period (nominal), s")
     clock: str = Field("realtime", description="realtime | scaled:N | lockstep")
     setpoint_cm: float = Field(15.0, ge=0.0, le=30.0)
-    initial_output_pct: float = Field(22.5, ge=0.0, le=100.0,
-                                      description="controller output at start (bumpless)")
+    initial_output_pct: float = Field(
+        22.5, ge=0.0, le=100.0, description="controller output at start (bumpless)"
+    )
     pi: PIParams = Field(default_factory=PIParams)
     stiction: BlockSpec = Field(default_factory=BlockSpec)
     compensator: BlockSpec = Field(default_factory=BlockSpec)
@@ -100,8 +101,12 @@ class RuntimeConfig(BaseModel):
         checks: list[tuple[str, Callable[[], object]]] = [
             ("clock", lambda: ClockMode.parse(self.clock)),
             ("stiction", lambda: make_stiction(self.stiction.name, 1, **self.stiction.params)),
-            ("compensator", lambda: make_compensator(self.compensator.name, self.period_s, 1,
-                                                     **self.compensator.params)),
+            (
+                "compensator",
+                lambda: make_compensator(
+                    self.compensator.name, self.period_s, 1, **self.compensator.params
+                ),
+            ),
         ]
         for name, check in checks:
             try:
@@ -121,8 +126,12 @@ class Ack:
     applied_at_scan: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "ok": self.ok, "reason": self.reason,
-                "applied_at_scan": self.applied_at_scan}
+        return {
+            "id": self.id,
+            "ok": self.ok,
+            "reason": self.reason,
+            "applied_at_scan": self.applied_at_scan,
+        }
 
 
 @dataclass
@@ -178,9 +187,13 @@ class ScanSample:
 class Controller:
     """The live control loop (a batch of one) around an :class:`IODevice`."""
 
-    def __init__(self, io: IODevice, config: RuntimeConfig | None = None,
-                 recorder: Recorder | None = None,
-                 on_scan: Callable[[ScanSample], None] | None = None) -> None:
+    def __init__(
+        self,
+        io: IODevice,
+        config: RuntimeConfig | None = None,
+        recorder: Recorder | None = None,
+        on_scan: Callable[[ScanSample], None] | None = None,
+    ) -> None:
         self.io = io
         self.config = config or RuntimeConfig()
         c = self.config
@@ -272,8 +285,9 @@ class Controller:
             try:
                 self._install(item.prepared)
                 ack = Ack(item.id, True, None, self.scan_count)
-                log.info("change applied", change=item.prepared.change.model_dump(),
-                         scan=self.scan_count)
+                log.info(
+                    "change applied", change=item.prepared.change.model_dump(), scan=self.scan_count
+                )
             except (ValueError, TypeError) as exc:  # nothing was installed (build came first)
                 ack = Ack(item.id, False, str(exc))
             if not item.future.done():
@@ -286,11 +300,14 @@ class Controller:
         return {
             "setpoint_cm": self.setpoint,
             "mode": self.mode,
-            "manual_output_pct": float(self.chain.pi.manual_output[0]) if self.mode == "manual"
+            "manual_output_pct": float(self.chain.pi.manual_output[0])
+            if self.mode == "manual"
             else None,
             "pi": {"kc": pi.kc, "ti_s": pi.ti_s, "sp_weight": pi.sp_weight},  # type: ignore[attr-defined]
-            "compensator": {"name": self.compensator_spec.name,
-                            "params": self.compensator_spec.params},
+            "compensator": {
+                "name": self.compensator_spec.name,
+                "params": self.compensator_spec.params,
+            },
             "stiction": {"model": self.stiction_spec.name, "params": self.stiction_spec.params},
             "safe_action": self.safe_action.model_dump(),
             "period_s": self.dt,
@@ -311,11 +328,14 @@ class Controller:
         return out
 
     def health(self) -> dict[str, Any]:
-        return {**self.stats.summary(), "read_errors": self.io_counters.read_errors,
-                "write_errors": self.io_counters.write_errors,
-                "bad_quality_scans": self.io_counters.bad_quality_scans,
-                "alarms": sorted(self.alarms),
-                "recorder_dropped": self.recorder.dropped if self.recorder else 0}
+        return {
+            **self.stats.summary(),
+            "read_errors": self.io_counters.read_errors,
+            "write_errors": self.io_counters.write_errors,
+            "bad_quality_scans": self.io_counters.bad_quality_scans,
+            "alarms": sorted(self.alarms),
+            "recorder_dropped": self.recorder.dropped if self.recorder else 0,
+        }
 
     def start_recording(self, path: str | Path, **options: Any) -> Recorder:
         """Record from the next scan on to ``path`` (a running recording is replaced)."""
@@ -390,20 +410,37 @@ class Controller:
             self.io_counters.write_errors += 1
             self._raise_alarm("output_write_failed")
         sample = ScanSample(
-            self.scan_count, self.sim_time_s, self.setpoint, pv,
+            self.scan_count,
+            self.sim_time_s,
+            self.setpoint,
+            pv,
             reading.current_ma if reading.current_ma is not None else math.nan,
-            float(chain.op[0]), float(chain.command[0]), output, reading.quality.value,
+            float(chain.op[0]),
+            float(chain.command[0]),
+            output,
+            reading.quality.value,
             tuple(self.alarms),
         )
         if reading.good:
             self.kpi_buffer.add(self.setpoint - pv, float(chain.command[0]), output)
         if self.recorder is not None:
-            self.recorder.record((
-                sample.time_s, sample.scan, sample.sp_cm, sample.pv_cm, sample.current_ma,
-                sample.op_pct, sample.command_pct, sample.stem_pct, sample.quality,
-                "|".join(sample.alarms), self.mode, self.compensator_spec.name,
-                self.stiction_spec.name,
-            ))
+            self.recorder.record(
+                (
+                    sample.time_s,
+                    sample.scan,
+                    sample.sp_cm,
+                    sample.pv_cm,
+                    sample.current_ma,
+                    sample.op_pct,
+                    sample.command_pct,
+                    sample.stem_pct,
+                    sample.quality,
+                    "|".join(sample.alarms),
+                    self.mode,
+                    self.compensator_spec.name,
+                    self.stiction_spec.name,
+                )
+            )
         if self.on_scan is not None:
             self.on_scan(sample)
         for listener in self.listeners:
@@ -413,7 +450,9 @@ class Controller:
 
     def _enter_safe_state(self) -> None:
         action = self.safe_action.action
-        log.warning("input bad: safe action", action=action, quality=self.last_reading.quality.value)
+        log.warning(
+            "input bad: safe action", action=action, quality=self.last_reading.quality.value
+        )
         if action == "manual" and self.mode != "manual":
             self.chain.pi.set_manual(float(self.chain.op[0]))
             self.mode = "manual"

@@ -98,8 +98,12 @@ async def wait_until(deadline: float, now: Callable[[], float] = time.monotonic)
 class ScanScheduler:
     """Yields scan slots at absolute deadlines; ``period_s`` is in wall-clock seconds."""
 
-    def __init__(self, period_s: float, stats: LatenessStats | None = None,
-                 now: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        stats: LatenessStats | None = None,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
         if period_s < 0:
             raise ValueError("period must be >= 0")
         self.period = period_s

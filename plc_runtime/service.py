@@ -49,8 +49,9 @@ class Service:
 
     def _on_scan(self, sample: ScanSample) -> None:
         if sample.scan == 0:
-            state = "safe state (I/O device not answering)" if sample.quality != "good" else \
-                "scanning"
+            state = (
+                "safe state (I/O device not answering)" if sample.quality != "good" else "scanning"
+            )
             self.notifier.ready(f"{state}; period {self.config.runtime.period_s} s")
         self.notifier.pet()
 
@@ -68,7 +69,11 @@ class Service:
         gc_policy = GcPolicy(cfg.realtime)
         if cfg.realtime.gc == "idle":  # collect in the idle time after each scan
             sched = controller.scheduler
-            controller.listeners.append(lambda _s: gc_policy.idle(sched.time_left()))
+
+            def collect_in_idle_time(_sample: ScanSample) -> None:
+                gc_policy.idle(sched.time_left())
+
+            controller.listeners.append(collect_in_idle_time)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, self.stop)
@@ -84,8 +89,13 @@ class Service:
         if cfg.hmi.enabled:
             self.hmi = await self._start_hmi()
         connected = await io.connect()
-        log.info("I/O device", host=cfg.modbus.host, port=cfg.modbus.port,
-                 connected=connected, clock=cfg.runtime.clock)
+        log.info(
+            "I/O device",
+            host=cfg.modbus.host,
+            port=cfg.modbus.port,
+            connected=connected,
+            clock=cfg.runtime.clock,
+        )
         gc_policy.after_startup()
         try:
             await controller.run(self.scans)
@@ -104,9 +114,12 @@ class Service:
             await io.close()
             self.notifier.close()
             log.info("stopped", scans=controller.scan_count)
-        return {"state": controller.state(), "health": controller.health(),
-                "kpi": controller.kpi(),
-                "record": str(rec.path) if rec.path else None}
+        return {
+            "state": controller.state(),
+            "health": controller.health(),
+            "kpi": controller.kpi(),
+            "record": str(rec.path) if rec.path else None,
+        }
 
     async def _start_hmi(self) -> Any:
         from .hmi import HmiServer  # the HMI is optional

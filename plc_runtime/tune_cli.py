@@ -13,26 +13,26 @@ from typing import Any
 from drivers.modbus_io import ModbusIOConfig, ModbusIODevice
 
 from .logging_setup import configure_logging
-from .runtime import BlockSpec, Controller, RuntimeConfig
+from .runtime import Controller, RuntimeConfig
 from .tuning import OnlineTuner, TuningConfig, TuningProgress, plot_convergence, run_paced
 
 
 def add_tune_parser(sub: Any) -> None:
-    from .cli import parse_block, parse_hostport
+    from .cli import add_loop_args
 
     p: argparse.ArgumentParser = sub.add_parser(
-        "tune", help="tune a compensator online by DE on the live loop (thesis 8.3)")
-    p.add_argument("--modbus", type=parse_hostport, default=("127.0.0.1", 5020),
-                   metavar="HOST:PORT")
-    p.add_argument("--clock", default="realtime", help="realtime | scaled:N | lockstep")
-    p.add_argument("--period", type=float, default=0.2)
-    p.add_argument("--setpoint", type=float, default=15.0)
-    p.add_argument("--stiction", type=parse_block, default=BlockSpec(), metavar="NAME:k=v,...",
-                   help="soft stiction to inject first, e.g. kano:S=45,J=15")
-    p.add_argument("--settle-s", type=float, default=0.0,
-                   help="simulated seconds to run before tuning (let a limit cycle settle)")
-    p.add_argument("--compensator", default="de_fir",
-                   help="de_fir | knocker | dither | cr | backlash_inverse")
+        "tune", help="tune a compensator online by DE on the live loop (thesis 8.3)"
+    )
+    add_loop_args(p)
+    p.add_argument(
+        "--settle-s",
+        type=float,
+        default=0.0,
+        help="simulated seconds to run before tuning (let a limit cycle settle)",
+    )
+    p.add_argument(
+        "--compensator", default="de_fir", help="de_fir | knocker | dither | cr | backlash_inverse"
+    )
     p.add_argument("--taps", type=int, default=4)
     p.add_argument("--bounds", default="-5,5", help="de_fir weight bounds LO,HI")
     p.add_argument("--population", type=int, default=20)
@@ -42,8 +42,12 @@ def add_tune_parser(sub: Any) -> None:
     p.add_argument("--window", type=int, default=1000, help="scans scored per candidate")
     p.add_argument("--settle-scans", type=int, default=500, help="scans before scoring")
     p.add_argument("--max-error-cm", type=float, default=10.0, help="safety envelope |SP-PV|")
-    p.add_argument("--max-stem-travel", type=float, default=10_000.0,
-                   help="safety envelope: stem travel per window, %%")
+    p.add_argument(
+        "--max-stem-travel",
+        type=float,
+        default=10_000.0,
+        help="safety envelope: stem travel per window, %%",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("tuning-output"))
     p.add_argument("--json", action="store_true")
@@ -55,12 +59,25 @@ def run_tune(args: argparse.Namespace) -> int:
     try:
         lo, hi = (float(x) for x in args.bounds.split(","))
         config = TuningConfig(
-            compensator=args.compensator, taps=args.taps, weight_bounds=(lo, hi),
-            population=args.population, generations=args.generations, F=args.F, CR=args.CR,
-            seed=args.seed, window_scans=args.window, settle_scans=args.settle_scans,
-            max_error_cm=args.max_error_cm, max_stem_travel_pct=args.max_stem_travel)
-        runtime = RuntimeConfig(period_s=args.period, clock=args.clock,
-                                setpoint_cm=args.setpoint, stiction=args.stiction)
+            compensator=args.compensator,
+            taps=args.taps,
+            weight_bounds=(lo, hi),
+            population=args.population,
+            generations=args.generations,
+            F=args.F,
+            CR=args.CR,
+            seed=args.seed,
+            window_scans=args.window,
+            settle_scans=args.settle_scans,
+            max_error_cm=args.max_error_cm,
+            max_stem_travel_pct=args.max_stem_travel,
+        )
+        runtime = RuntimeConfig(
+            period_s=args.period,
+            clock=args.clock,
+            setpoint_cm=args.setpoint,
+            stiction=args.stiction,
+        )
     except ValueError as exc:
         print(f"plc-runtime tune: error: {exc}", file=sys.stderr)
         return 2
@@ -68,15 +85,18 @@ def run_tune(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
-        print(f"status {result.get('status')}: best {result.get('best_params')} score "
-              f"{result.get('best_score')} after {result.get('evaluations')} evaluations; "
-              f"variance reduction {result.get('variance_reduction_pct')} %")
+        print(
+            f"status {result.get('status')}: best {result.get('best_params')} score "
+            f"{result.get('best_score')} after {result.get('evaluations')} evaluations; "
+            f"variance reduction {result.get('variance_reduction_pct')} %"
+        )
         print(f"history: {result['history_file']}, convergence plot: {result['plot_file']}")
     return 0 if result.get("status") == "done" else 1
 
 
-async def _tune(args: argparse.Namespace, runtime: RuntimeConfig, config: TuningConfig
-                ) -> dict[str, Any]:
+async def _tune(
+    args: argparse.Namespace, runtime: RuntimeConfig, config: TuningConfig
+) -> dict[str, Any]:
     host, port = args.modbus
     io = ModbusIODevice(ModbusIOConfig(host=host, port=port))
     await io.connect()
@@ -86,9 +106,11 @@ async def _tune(args: argparse.Namespace, runtime: RuntimeConfig, config: Tuning
     def show(p: TuningProgress) -> None:
         if not args.json and sys.stderr.isatty():
             d = p.as_dict()
-            sys.stderr.write(f"\r{d.get('event')}: gen {d.get('generation')} "
-                             f"eval {d.get('evaluations')}/{d.get('total')} best "
-                             f"{d.get('best_score')} eta {d.get('eta_wall_s')} s     ")
+            sys.stderr.write(
+                f"\r{d.get('event')}: gen {d.get('generation')} "
+                f"eval {d.get('evaluations')}/{d.get('total')} best "
+                f"{d.get('best_score')} eta {d.get('eta_wall_s')} s     "
+            )
 
     tuner = OnlineTuner(controller, config, on_progress=show)
     loop = asyncio.get_running_loop()

@@ -119,41 +119,57 @@ class TuningConfig(BaseModel):
     CR: float = Field(0.5, ge=0.0, le=1.0, description="DE crossover probability")
     seed: int = Field(0, ge=0, description="seed of the initial population and of DE")
     window_scans: int = Field(1000, ge=10, le=1_000_000, description="scored window per candidate")
-    settle_scans: int = Field(500, ge=0, le=1_000_000,
-                              description="unscored scans after installing each candidate")
+    settle_scans: int = Field(
+        500, ge=0, le=1_000_000, description="unscored scans after installing each candidate"
+    )
     baseline_scans: int | None = Field(
-        None, ge=0, le=1_000_000,
+        None,
+        ge=0,
+        le=1_000_000,
         description="scans measured before tuning with the incumbent (None: window_scans; 0: none)",
     )
     shortlist: int = Field(
-        3, ge=1, le=20,
+        3,
+        ge=1,
+        le=20,
         description="the best N candidates (by their DE score) are each verified over "
         "verify_scans and the best verified one is applied: one short window can flatter a "
         "candidate on a stick-slip loop (1: apply DE's best directly)",
     )
     verify_scans: int | None = Field(
-        None, ge=0, le=1_000_000,
+        None,
+        ge=0,
+        le=1_000_000,
         description="scans measured with the result after settle_scans (None: window_scans)",
     )
     w_energy: float = Field(0.0, ge=0.0, le=1e6, description="score weight of E_norm")
     w_stem: float = Field(0.0, ge=0.0, le=1e6, description="score weight of stem reversals")
-    stem_threshold_pct: float = Field(metrics.DEFAULT_STEM_THRESHOLD, ge=0.0, le=50.0,
-                                      description="stem reversal threshold, %")
-    max_error_cm: float = Field(10.0, gt=0.0, le=100.0,
-                                description="safety envelope: max |SP - PV|, cm")
+    stem_threshold_pct: float = Field(
+        metrics.DEFAULT_STEM_THRESHOLD, ge=0.0, le=50.0, description="stem reversal threshold, %"
+    )
+    max_error_cm: float = Field(
+        10.0, gt=0.0, le=100.0, description="safety envelope: max |SP - PV|, cm"
+    )
     max_stem_travel_pct: float = Field(
-        10_000.0, gt=0.0, le=1e9,
+        10_000.0,
+        gt=0.0,
+        le=1e9,
         description="safety envelope: max stem travel over window_scans scans, %",
     )
-    failed_score: float = Field(1e6, gt=0.0, le=1e300,
-                                description="score of a candidate that left the envelope")
+    failed_score: float = Field(
+        1e6, gt=0.0, le=1e300, description="score of a candidate that left the envelope"
+    )
     recovery_error_cm: float | None = Field(
-        None, gt=0.0, le=100.0,
+        None,
+        gt=0.0,
+        le=100.0,
         description="after a rollback, the next candidate starts once |SP - PV| <= this "
         "(and settle_scans have passed); None: max_error_cm / 2",
     )
     recovery_max_scans: int = Field(
-        3000, ge=1, le=1_000_000,
+        3000,
+        ge=1,
+        le=1_000_000,
         description="after a rollback, scans allowed to get back into the envelope",
     )
 
@@ -168,8 +184,10 @@ class TuningConfig(BaseModel):
             known = DEFAULT_BOUNDS[self.compensator]
             unknown = set(self.bounds) - set(known)
             if unknown:
-                raise ValueError(f"bounds: unknown parameter(s) {sorted(unknown)} for "
-                                 f"{self.compensator}; accepted: {sorted(known)}")
+                raise ValueError(
+                    f"bounds: unknown parameter(s) {sorted(unknown)} for "
+                    f"{self.compensator}; accepted: {sorted(known)}"
+                )
             for name, (b_lo, b_hi) in self.bounds.items():
                 if not (math.isfinite(b_lo) and math.isfinite(b_hi) and b_lo < b_hi):
                     raise ValueError(f"bounds.{name}: need finite lo < hi")
@@ -213,8 +231,11 @@ class SearchSpace:
             return {"weights": v}
         p = dict(zip(self.names, v, strict=True))
         if self.compensator == "knocker":
-            return {"a": p["a"], "period_s": p["period_s"],
-                    "tau_s": p["tau_fraction"] * p["period_s"]}
+            return {
+                "a": p["a"],
+                "period_s": p["period_s"],
+                "tau_s": p["tau_fraction"] * p["period_s"],
+            }
         return p
 
 
@@ -465,8 +486,9 @@ def load_history(path: Path | str) -> dict[str, Any]:
     return data
 
 
-def plot_convergence(result: TuningOutcome | Mapping[str, Any], path: Path | str,
-                     title: str | None = None) -> Path:
+def plot_convergence(
+    result: TuningOutcome | Mapping[str, Any], path: Path | str, title: str | None = None
+) -> Path:
     """Convergence plot (like thesis Figure 7.20): every candidate's score and the best so far
     against the evaluation number, generations marked; failed candidates as red crosses. Writes a
     PNG with matplotlib's Agg canvas (imported here, lazily; no pyplot, no global backend)."""
@@ -486,14 +508,25 @@ def plot_convergence(result: TuningOutcome | Mapping[str, Any], path: Path | str
     ax = fig.add_subplot(1, 1, 1)
     if len(ok_scores):
         ax.plot(ev[~failed], ok_scores, ".", color="0.6", label="candidate")
-        ax.step(ev, np.where(np.isfinite(best), best, np.nan), where="post", color="C0", lw=2,
-                label="best so far")
+        ax.step(
+            ev,
+            np.where(np.isfinite(best), best, np.nan),
+            where="post",
+            color="C0",
+            lw=2,
+            label="best so far",
+        )
         top = float(np.nanmax(ok_scores))
     else:
         top = failed_score
     if failed.any():
-        ax.plot(ev[failed], np.full(int(failed.sum()), top), "x", color="C3",
-                label="failed (left the envelope)")
+        ax.plot(
+            ev[failed],
+            np.full(int(failed.sum()), top),
+            "x",
+            color="C3",
+            label="failed (left the envelope)",
+        )
     gens = [h["generation"] for h in history]
     for i in range(1, len(gens)):
         if gens[i] != gens[i - 1]:
@@ -503,8 +536,13 @@ def plot_convergence(result: TuningOutcome | Mapping[str, Any], path: Path | str
     ax.set_ylabel("score (ISE, cm²)")
     best_score = data.get("best_score")
     best_text = f"{best_score:.4g}" if isinstance(best_score, float) else "none"
-    ax.set_title(title or f"DE tuning of {data['compensator']}: "
-                 f"{data['evaluations']} evaluations, best score {best_text}")
+    ver = data.get("verification") or {}
+    ver_text = f", verified ISE {ver['ise']:.4g}" if isinstance(ver.get("ise"), float) else ""
+    ax.set_title(
+        title
+        or f"DE tuning of {data['compensator']}: {data['evaluations']} evaluations; applied "
+        f"candidate scored {best_text}{ver_text}\n(the best of the shortlist after verification)"
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -521,10 +559,21 @@ class _CancelledError(Exception):
     """Raised inside the DE objective to unwind scipy when the run is cancelled or over."""
 
 
-_Phase = Literal["idle", "baseline", "waiting", "settle", "measure", "recover", "final_settle",
-                 "verify", "finishing", "finished"]
-_MONITORED: frozenset[str] = frozenset({"baseline", "waiting", "settle", "measure",
-                                        "final_settle", "verify"})
+_Phase = Literal[
+    "idle",
+    "baseline",
+    "waiting",
+    "settle",
+    "measure",
+    "recover",
+    "final_settle",
+    "verify",
+    "finishing",
+    "finished",
+]
+_MONITORED: frozenset[str] = frozenset(
+    {"baseline", "waiting", "settle", "measure", "final_settle", "verify"}
+)
 _ACTIVE_TUNERS: weakref.WeakKeyDictionary[Controller, OnlineTuner] = weakref.WeakKeyDictionary()
 
 
@@ -541,9 +590,13 @@ class OnlineTuner:
     bounded ``progress`` queue (drop-oldest).
     """
 
-    def __init__(self, controller: Controller, config: TuningConfig | None = None,
-                 on_progress: Callable[[TuningProgress], None] | None = None,
-                 progress_queue_size: int = 1000) -> None:
+    def __init__(
+        self,
+        controller: Controller,
+        config: TuningConfig | None = None,
+        on_progress: Callable[[TuningProgress], None] | None = None,
+        progress_queue_size: int = 1000,
+    ) -> None:
         self.controller = controller
         self.config = config or TuningConfig()
         self.space = search_space(self.config)
@@ -622,8 +675,12 @@ class OnlineTuner:
         self._wall0 = time.monotonic()
         self._attach()
         self.status = "running"
-        log.info("tuning started", config=self.config.model_dump(mode="json"),
-                 original=self.original.model_dump(), scan=self._start_scan)
+        log.info(
+            "tuning started",
+            config=self.config.model_dump(mode="json"),
+            original=self.original.model_dump(),
+            scan=self._start_scan,
+        )
         self._emit("started")
         if self.config.baseline > 0:
             self._reset_measurement()
@@ -700,8 +757,12 @@ class OnlineTuner:
         self._acc = WindowAccumulator(self.config.stem_threshold_pct)
         self._travel.clear()
 
-    def _submit(self, name: str, params: dict[str, Any],
-                kind: Literal["candidate", "rollback", "final", "restore"]) -> Ack | None:
+    def _submit(
+        self,
+        name: str,
+        params: dict[str, Any],
+        kind: Literal["candidate", "rollback", "final", "restore"],
+    ) -> Ack | None:
         """Submit a compensator; returns the Ack if it was rejected at once, else None."""
         fut = self.controller.submit(CompensatorChange(name=name, params=params))
         if fut.done() and not fut.result().ok:
@@ -782,9 +843,13 @@ class OnlineTuner:
                 return
             self._expected = self.controller.compensator_spec
         if self._expected is not None and self.controller.compensator_spec is not self._expected:
-            self._finish("failed", "the compensator was changed from outside the tuner "
-                         f"({self.controller.compensator_spec.name}); tuning stopped, the new "
-                         "compensator is kept", restore=False)
+            self._finish(
+                "failed",
+                "the compensator was changed from outside the tuner "
+                f"({self.controller.compensator_spec.name}); tuning stopped, the new "
+                "compensator is kept",
+                restore=False,
+            )
             return
         if self._phase == "finishing":
             self._complete(sample.scan)
@@ -801,8 +866,10 @@ class OnlineTuner:
             elif abs(error) > c.max_error_cm:
                 violation = f"|SP - PV| = {abs(error):.2f} cm > {c.max_error_cm:g} cm"
             elif self._travel.total > c.max_stem_travel_pct:
-                violation = (f"stem travel {self._travel.total:.1f} % over the last "
-                             f"{c.window_scans} scans > {c.max_stem_travel_pct:g} %")
+                violation = (
+                    f"stem travel {self._travel.total:.1f} % over the last "
+                    f"{c.window_scans} scans > {c.max_stem_travel_pct:g} %"
+                )
             if violation is not None:
                 self._violation(violation, sample)
                 return
@@ -827,8 +894,12 @@ class OnlineTuner:
             if self._count >= c.settle_scans and good and abs(error) <= c.recovery_error:
                 self._recovered()
             elif self._count >= c.recovery_max_scans:
-                self._finish("failed", f"the loop did not return into the envelope within "
-                             f"{c.recovery_max_scans} scans of a rollback", restore=True)
+                self._finish(
+                    "failed",
+                    f"the loop did not return into the envelope within "
+                    f"{c.recovery_max_scans} scans of a rollback",
+                    restore=True,
+                )
         elif phase == "final_settle":
             if self._count >= c.settle_scans:
                 self._count = 0
@@ -900,8 +971,11 @@ class OnlineTuner:
         phase = self._phase
         log.warning("tuning: safety envelope left", reason=reason, phase=phase, scan=sample.scan)
         if phase == "baseline":
-            self._finish("failed", f"the loop is outside the safety envelope before tuning: "
-                         f"{reason}", restore=False)
+            self._finish(
+                "failed",
+                f"the loop is outside the safety envelope before tuning: {reason}",
+                restore=False,
+            )
         elif phase in ("settle", "measure"):
             rec = self._current
             assert rec is not None
@@ -937,8 +1011,9 @@ class OnlineTuner:
         rec.score = self.config.failed_score
         rec.ended_at_scan = scan
         rec.wall_s = time.monotonic() - self._candidate_wall0
-        log.warning("tuning: candidate failed", evaluation=rec.evaluation, reason=reason,
-                    params=rec.params)
+        log.warning(
+            "tuning: candidate failed", evaluation=rec.evaluation, reason=reason, params=rec.params
+        )
         self._emit("aborted", message=reason)
 
     def _candidate_measured(self, scan: int) -> None:
@@ -963,8 +1038,9 @@ class OnlineTuner:
         if fut is not None and not fut.done():
             fut.set_result(score)
 
-    def _begin_candidate(self, x: NDArray[np.float64],
-                         fut: concurrent.futures.Future[float]) -> None:
+    def _begin_candidate(
+        self, x: NDArray[np.float64], fut: concurrent.futures.Future[float]
+    ) -> None:
         """On the loop: the worker asks for candidate ``x`` to be measured."""
         if self._phase in ("finishing", "finished"):
             fut.set_exception(_CancelledError())
@@ -976,16 +1052,14 @@ class OnlineTuner:
         i = len(self.history)
         p = c.population
         generation, candidate = (0, i) if i < p else (1 + (i - p) // p, (i - p) % p)
-        rec = CandidateRecord(i, generation, candidate, [float(v) for v in x],
-                              self.space.decode(x))
+        rec = CandidateRecord(i, generation, candidate, [float(v) for v in x], self.space.decode(x))
         self.history.append(rec)
         self._current = rec
         self._future = fut
         self._candidate_wall0 = time.monotonic()
         rejected = self._submit(self.space.compensator, rec.params, "candidate")
         if rejected is not None:
-            self._candidate_failed(rec, f"rejected: {rejected.reason}",
-                                   self.controller.scan_count)
+            self._candidate_failed(rec, f"rejected: {rejected.reason}", self.controller.scan_count)
             self._current = None
             self._resolve(c.failed_score)
             return
@@ -998,8 +1072,11 @@ class OnlineTuner:
         if self._phase in ("finishing", "finished"):
             return
         best = self._best
-        log.info("tuning: DE finished", nfev=nfev,
-                 best=None if best is None else {"score": best.score, "params": best.params})
+        log.info(
+            "tuning: DE finished",
+            nfev=nfev,
+            best=None if best is None else {"score": best.score, "params": best.params},
+        )
         if best is None:
             self._finish("failed", "no candidate stayed inside the safety envelope", restore=True)
             return
@@ -1014,8 +1091,10 @@ class OnlineTuner:
         """The n best measured candidates with distinct parameters, best first."""
         seen: set[str] = set()
         out: list[CandidateRecord] = []
-        for rec in sorted((r for r in self.history if not r.failed and math.isfinite(r.score)),
-                          key=lambda r: r.score):
+        for rec in sorted(
+            (r for r in self.history if not r.failed and math.isfinite(r.score)),
+            key=lambda r: r.score,
+        ):
             key = json.dumps(rec.params, sort_keys=True)
             if key not in seen:
                 seen.add(key)
@@ -1062,8 +1141,10 @@ class OnlineTuner:
                 self._install_kind = "restore"
                 self._set_phase("finishing")
                 return
-            log.error("tuning: restoring the original compensator was rejected",
-                      reason=fut_ack.result().reason)
+            log.error(
+                "tuning: restoring the original compensator was rejected",
+                reason=fut_ack.result().reason,
+            )
         self._complete(self.controller.scan_count)
 
     def _complete(self, scan: int) -> None:
@@ -1088,10 +1169,15 @@ class OnlineTuner:
             sim_s=(scan - self._start_scan) * self.controller.dt,
             wall_s=time.monotonic() - self._wall0,
         )
-        log.info("tuning finished", status=self.status, reason=self._reason,
-                 best_params=self.outcome.best_params, best_score=self.outcome.best_score,
-                 evaluations=self.outcome.evaluations,
-                 variance_reduction_pct=self.outcome.variance_reduction_pct)
+        log.info(
+            "tuning finished",
+            status=self.status,
+            reason=self._reason,
+            best_params=self.outcome.best_params,
+            best_score=self.outcome.best_score,
+            evaluations=self.outcome.evaluations,
+            variance_reduction_pct=self.outcome.variance_reduction_pct,
+        )
         self._emit(self.status, message=self._reason)
         if self._done is not None and not self._done.done():
             self._done.set_result(self.outcome)
@@ -1128,9 +1214,18 @@ class OnlineTuner:
         try:
             init = initial_population(self.space, c.population, c.seed)
             result = differential_evolution(
-                self._objective, list(self.space.bounds), init=init, maxiter=c.generations,
-                mutation=c.F, recombination=c.CR, polish=False, tol=0.0, atol=0.0,
-                updating="immediate", vectorized=False, workers=1,
+                self._objective,
+                list(self.space.bounds),
+                init=init,
+                maxiter=c.generations,
+                mutation=c.F,
+                recombination=c.CR,
+                polish=False,
+                tol=0.0,
+                atol=0.0,
+                updating="immediate",
+                vectorized=False,
+                workers=1,
                 **_rng_kwargs(differential_evolution, c.seed),
             )
         except _CancelledError:

@@ -49,8 +49,9 @@ class TuningManager:
         try:
             config = TuningConfig.model_validate({**cmd.options, "method": cmd.method})
         except ValidationError as exc:
-            reason = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}"
-                               for e in exc.errors()[:5])
+            reason = "; ".join(
+                f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors()[:5]
+            )
             return Ack(cmd.id, False, f"tune: {reason}").as_dict()
 
         def progress(p: TuningProgress) -> None:
@@ -65,8 +66,10 @@ class TuningManager:
         self.tuner = tuner
         self._task = asyncio.create_task(self._finish(tuner, iface, cmd.id))
         await iface.publish_state()
-        return {**Ack(cmd.id, True, None, c.scan_count).as_dict(),
-                "total_evaluations": config.total_evaluations}
+        return {
+            **Ack(cmd.id, True, None, c.scan_count).as_dict(),
+            "total_evaluations": config.total_evaluations,
+        }
 
     async def _finish(self, tuner: OnlineTuner, iface: MqttInterface, run_id: str) -> None:
         outcome = await tuner.wait()

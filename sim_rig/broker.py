@@ -53,8 +53,12 @@ async def _wait_port(port: int, timeout: float = 10.0) -> None:
 
 
 class LocalBroker:
-    def __init__(self, kind: Literal["auto", "mosquitto", "amqtt"] = "auto",
-                 port: int | None = None, users: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        kind: Literal["auto", "mosquitto", "amqtt"] = "auto",
+        port: int | None = None,
+        users: dict[str, str] | None = None,
+    ) -> None:
         """``users``: username -> password; mosquitto then refuses anonymous clients."""
         if kind == "auto":
             kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
@@ -82,26 +86,39 @@ class LocalBroker:
                 pw = Path(self._dir.name) / "passwd"
                 pw.write_text("", encoding="utf-8")
                 for user, password in self.users.items():
-                    subprocess.run(["mosquitto_passwd", "-b", str(pw), user, password],
-                                   check=True, capture_output=True)
+                    subprocess.run(
+                        ["mosquitto_passwd", "-b", str(pw), user, password],
+                        check=True,
+                        capture_output=True,
+                    )
                 auth = f"allow_anonymous false\npassword_file {pw}\n"
             conf.write_text(
                 f"listener {self.port} 127.0.0.1\n{auth}persistence false\nlog_dest none\n",
-                encoding="utf-8")
+                encoding="utf-8",
+            )
             exe = shutil.which("mosquitto")
             assert exe is not None
-            self._proc = subprocess.Popen([exe, "-c", str(conf)], stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+            self._proc = subprocess.Popen(
+                [exe, "-c", str(conf)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                preexec_fn=_die_with_parent,
+            )
             await _wait_port(self.port)
         else:
             from amqtt.broker import Broker
 
             if self._amqtt is None:
-                self._amqtt = Broker({
-                    "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{self.port}"}},
-                    "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin":
-                                {"allow_anonymous": True}},
-                })
+                self._amqtt = Broker(
+                    {
+                        "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{self.port}"}},
+                        "plugins": {
+                            "amqtt.plugins.authentication.AnonymousAuthPlugin": {
+                                "allow_anonymous": True
+                            }
+                        },
+                    }
+                )
             await self._amqtt.start()
             await _wait_port(self.port)
 
@@ -123,7 +140,8 @@ class LocalBroker:
         await self.start()
         return self
 
-    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
-                        tb: TracebackType | None) -> None:
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
         await self.stop()
         self._dir.cleanup()

@@ -65,8 +65,11 @@ def recording_from_traces(traces: Traces, row: int = 0) -> Recording:
     """A :class:`Recording` of one loop of an offline :class:`~sim_rig.loop.Traces` run."""
     return Recording(
         time_s=np.asarray(traces.time_s, dtype=np.float64),
-        sp=traces.sp[row].copy(), pv=traces.pv[row].copy(), op=traces.op[row].copy(),
-        command=traces.command[row].copy(), stem=traces.stem[row].copy(),
+        sp=traces.sp[row].copy(),
+        pv=traces.pv[row].copy(),
+        op=traces.op[row].copy(),
+        command=traces.command[row].copy(),
+        stem=traces.stem[row].copy(),
         quality=["good"] * traces.n,
     )
 
@@ -76,8 +79,13 @@ def _block_means(stem: Array, factor: int) -> Array:
     return np.asarray(stem[:n].reshape(-1, factor).mean(axis=1), dtype=np.float64)
 
 
-def simulate_level(tank: TankParams, stem_pct: ArrayLike, dt: float, start_level_cm: float,
-                   start_valve_pct: float | None = None) -> Array:
+def simulate_level(
+    tank: TankParams,
+    stem_pct: ArrayLike,
+    dt: float,
+    start_level_cm: float,
+    start_valve_pct: float | None = None,
+) -> Array:
     """Level (cm) after each step of ``dt`` s with valve command ``stem_pct[k]`` in step k."""
     u = np.asarray(stem_pct, dtype=np.float64)
     plant = TankPlant(dt, 1, tank)
@@ -149,15 +157,28 @@ def fit_tank(
         x0.append(h_first)
         lo.append(h_first - 5.0)
         hi.append(h_first + 5.0)
-    sol = least_squares(residuals, np.array(x0), bounds=(np.array(lo), np.array(hi)),
-                        diff_step=1e-4, xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+    sol = least_squares(
+        residuals,
+        np.array(x0),
+        bounds=(np.array(lo), np.array(hi)),
+        diff_step=1e-4,
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+        max_nfev=200,
+    )
     gain, tau = math.exp(sol.x[0]), math.exp(sol.x[1])
-    rms = float(np.sqrt(np.mean(sol.fun ** 2)))
+    rms = float(np.sqrt(np.mean(sol.fun**2)))
     return TankFit(
-        tank=_with(tpl, gain, tau), gain_cm_per_pct=gain, tau_s=tau,
+        tank=_with(tpl, gain, tau),
+        gain_cm_per_pct=gain,
+        tau_s=tau,
         start_level_cm=float(sol.x[2]) if fit_start_level else h_first,
-        rms_error_cm=rms, samples=int(target.size),
-        nfev=int(sol.nfev), success=bool(sol.success), message=str(sol.message),
+        rms_error_cm=rms,
+        samples=int(target.size),
+        nfev=int(sol.nfev),
+        success=bool(sol.success),
+        message=str(sol.message),
     )
 
 
@@ -170,8 +191,9 @@ def _scenario(stiction: StictionArg) -> Scenario:
     if isinstance(stiction, str):
         return get_scenario(stiction)
     model, params = stiction
-    return Scenario(f"{model}/custom", model, "custom", {k: float(v) for k, v in params.items()},
-                    True)
+    return Scenario(
+        f"{model}/custom", model, "custom", {k: float(v) for k, v in params.items()}, True
+    )
 
 
 def tune_offline(
@@ -195,17 +217,34 @@ def tune_offline(
     tank_params = tank.tank if isinstance(tank, TankFit) else tank
     base = settings or StudySettings()
     spec = LoopSpec(
-        dt=base.spec.dt, tank=tank_params, transmitter=base.spec.transmitter,
+        dt=base.spec.dt,
+        tank=tank_params,
+        transmitter=base.spec.transmitter,
         calibration=base.spec.calibration,
         pi=dict(pi) if pi is not None else dict(base.spec.pi),
     )
-    return tune(_scenario(stiction), compensator, replace(base, spec=spec),
-                population=population, generations=generations, mutation=mutation,
-                crossover=crossover, fir_bound=fir_bound, seed=seed, progress=progress)
+    return tune(
+        _scenario(stiction),
+        compensator,
+        replace(base, spec=spec),
+        population=population,
+        generations=generations,
+        mutation=mutation,
+        crossover=crossover,
+        fir_bound=fir_bound,
+        seed=seed,
+        progress=progress,
+    )
 
 
 def verify_config(result: TuningResult, **overrides: Any) -> TuningConfig:
     """A ``method="verify"`` :class:`TuningConfig` that installs ``result`` on the live loop
     (``overrides``: window, settle and envelope fields of :class:`TuningConfig`)."""
-    return TuningConfig.model_validate({"method": "verify", "compensator": result.compensator,
-                                        "params": result.params, **overrides})
+    return TuningConfig.model_validate(
+        {
+            "method": "verify",
+            "compensator": result.compensator,
+            "params": result.params,
+            **overrides,
+        }
+    )

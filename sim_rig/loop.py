@@ -62,8 +62,10 @@ class Traces:
 
     @staticmethod
     def concat(parts: list[Traces]) -> Traces:
-        return Traces(parts[0].dt, *(np.concatenate([getattr(p, f) for p in parts], axis=1)
-                                     for f in _TRACE_FIELDS))
+        return Traces(
+            parts[0].dt,
+            *(np.concatenate([getattr(p, f) for p in parts], axis=1) for f in _TRACE_FIELDS),
+        )
 
 
 _TRACE_FIELDS = ("sp", "pv", "op", "command", "stem", "valve", "level")
@@ -98,7 +100,8 @@ class ClosedLoop:
         self.plant.reset(h_start, self.equilibrium_valve(h_start))
         self.transmitter = LevelTransmitter(batch, s.transmitter, s.calibration, seed)
         self.chain = ControlChain(
-            s.dt, batch,
+            s.dt,
+            batch,
             pi=PIController(s.dt, batch, **s.pi),
             compensator=make_compensator(compensator[0], s.dt, batch, **compensator[1]),
             stiction=make_stiction(stiction[0], batch, **stiction[1]),

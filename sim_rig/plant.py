@@ -1,6 +1,7 @@
 """The tank rig as a batch-capable numpy model: healthy valve + E/P, tank, level transmitter.
 
-Tank (shared/rig-study.md section 1): ``A dh/dt = kv*MV - c*sqrt(h + Hd)``, a fixed outlet restriction
+Tank (shared/rig-study.md section 1): ``A dh/dt = kv*MV - c*sqrt(h + Hd)``, a fixed outlet
+restriction
 discharging ``Hd`` cm below the tank bottom. Per unit area, ``a = kv/A`` and ``b = c/A`` follow from
 the linearisation at the operating level h0::
 
@@ -39,7 +40,9 @@ class TankParams(BaseModel):
     gain_cm_per_pct: float = Field(8.9, gt=0.0, le=1000.0, description="linearised gain K")
     tau_s: float = Field(319.8, gt=0.0, le=1e6, description="linearised time constant")
     h0_cm: float = Field(15.0, gt=0.0, le=100.0, description="operating level of the linearisation")
-    head_offset_cm: float = Field(85.0, ge=0.0, le=1000.0, description="outlet head below bottom Hd")
+    head_offset_cm: float = Field(
+        85.0, ge=0.0, le=1000.0, description="outlet head below bottom Hd"
+    )
     h_max_cm: float = Field(30.0, gt=0.0, le=200.0, description="overflow level")
     integrating: bool = Field(False, description="constant outflow (integrating tank)")
     valve_lag_s: float = Field(0.5, ge=0.0, le=60.0, description="healthy valve first-order lag")
@@ -95,13 +98,16 @@ class TankPlant:
         self.valve = np.full(batch, p.u0_pct)
         self.inflow_disturbance = np.zeros(batch)  # cm/s, + into the tank (leaks are negative)
 
-    def reset(self, level_cm: Array | float | None = None, valve_pct: Array | float | None = None
-              ) -> None:
+    def reset(
+        self, level_cm: Array | float | None = None, valve_pct: Array | float | None = None
+    ) -> None:
         p = self.params
         self.level = np.broadcast_to(
-            np.asarray(p.h0_cm if level_cm is None else level_cm, float), (self.batch,)).copy()
+            np.asarray(p.h0_cm if level_cm is None else level_cm, float), (self.batch,)
+        ).copy()
         self.valve = np.broadcast_to(
-            np.asarray(p.u0_pct if valve_pct is None else valve_pct, float), (self.batch,)).copy()
+            np.asarray(p.u0_pct if valve_pct is None else valve_pct, float), (self.batch,)
+        ).copy()
 
     def _dhdt(self, h: Array, mv: Array) -> Array:
         p = self.params
@@ -139,9 +145,14 @@ class TankPlant:
 class LevelTransmitter:
     """4-20 mA level transmitter: current from level, with seeded noise and quantisation."""
 
-    def __init__(self, batch: int = 1, params: TransmitterParams | None = None,
-                 calibration: LevelCalibration | None = None, seed: int = 0,
-                 noise_groups: NDArray[np.intp] | None = None) -> None:
+    def __init__(
+        self,
+        batch: int = 1,
+        params: TransmitterParams | None = None,
+        calibration: LevelCalibration | None = None,
+        seed: int = 0,
+        noise_groups: NDArray[np.intp] | None = None,
+    ) -> None:
         self.batch = batch
         self.params = params or TransmitterParams()
         self.calibration = calibration or LevelCalibration()

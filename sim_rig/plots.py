@@ -12,8 +12,13 @@ import matplotlib.pyplot as plt
 from .loop import Traces
 
 
-def plot_run(traces: Traces, path: Path | str, title: str, switch_s: float | None = None,
-             last_s: float | None = 1200.0) -> Path:
+def plot_run(
+    traces: Traces,
+    path: Path | str,
+    title: str,
+    switch_s: float | None = None,
+    last_s: float | None = 1200.0,
+) -> Path:
     """Three stacked panels over time: PV/SP (cm), OP and compensated OP (%), stem position (%)."""
     t = traces.time_s
     start = 0 if last_s is None else max(0, traces.n - int(last_s / traces.dt))
@@ -22,8 +27,7 @@ def plot_run(traces: Traces, path: Path | str, title: str, switch_s: float | Non
     axes[0].plot(t, traces.pv[0, start:], lw=0.8, color="tab:blue", label="PV (level)")
     axes[0].plot(t, traces.sp[0, start:], lw=1.2, color="tab:green", label="SP")
     axes[0].set_ylabel("level, cm")
-    axes[1].plot(t, traces.command[0, start:], lw=0.7, color="tab:orange",
-                 label="compensated OP")
+    axes[1].plot(t, traces.command[0, start:], lw=0.7, color="tab:orange", label="compensated OP")
     axes[1].plot(t, traces.op[0, start:], lw=1.0, color="tab:red", label="OP (PI output)")
     axes[1].set_ylabel("%")
     axes[2].plot(t, traces.stem[0, start:], lw=0.9, color="tab:purple", label="stem position")
@@ -43,8 +47,13 @@ def plot_run(traces: Traces, path: Path | str, title: str, switch_s: float | Non
     return out
 
 
-def plot_grid(runs: list[tuple[str, Traces]], path: Path | str, title: str,
-              switch_s: float | None = None, last_s: float = 600.0) -> Path:
+def plot_grid(
+    runs: list[tuple[str, Traces]],
+    path: Path | str,
+    title: str,
+    switch_s: float | None = None,
+    last_s: float = 600.0,
+) -> Path:
     """One panel per scenario (PV and SP on the left axis, stem position on the right)."""
     cols = 4
     rows = (len(runs) + cols - 1) // cols
@@ -63,7 +72,7 @@ def plot_grid(runs: list[tuple[str, Traces]], path: Path | str, title: str,
             ax.axvline(switch_s, color="k", ls="--", lw=0.8)
         ax.set_title(name, fontsize=10)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(runs):]:
+    for ax in list(axes.flat)[len(runs) :]:
         ax.axis("off")
     fig.suptitle(title)
     fig.tight_layout()

@@ -8,8 +8,9 @@ from typing import TextIO
 
 
 class Progress:
-    def __init__(self, label: str, enabled: bool | None = None, stream: TextIO | None = None
-                 ) -> None:
+    def __init__(
+        self, label: str, enabled: bool | None = None, stream: TextIO | None = None
+    ) -> None:
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
         self.label = label

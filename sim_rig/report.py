@@ -18,8 +18,12 @@ LABELS = {
     "lms_fir": "LMS-FIR",
     "de_fir": "DE-FIR",
 }
-CASE_LABELS = {"deadband": "Deadband", "undershoot": "Undershoot", "no_offset": "No offset",
-               "overshoot": "Overshoot"}
+CASE_LABELS = {
+    "deadband": "Deadband",
+    "undershoot": "Undershoot",
+    "no_offset": "No offset",
+    "overshoot": "Overshoot",
+}
 
 
 def _fmt(v: float, col: str) -> str:
@@ -30,12 +34,17 @@ def _fmt(v: float, col: str) -> str:
 
 def metrics_table(results: Iterable[StudyResult]) -> str:
     """A plain table of the Table 7.9 columns, one row per run."""
-    lines = ["| scenario | compensator | " + " | ".join(TABLE_COLUMNS) + " | Var(e) cm² |",
-             "|---|---|" + "---|" * (len(TABLE_COLUMNS) + 1)]
+    lines = [
+        "| scenario | compensator | " + " | ".join(TABLE_COLUMNS) + " | Var(e) cm² |",
+        "|---|---|" + "---|" * (len(TABLE_COLUMNS) + 1),
+    ]
     for r in results:
         cells = [_fmt(r.percentages[c], c) for c in TABLE_COLUMNS]
-        lines.append(f"| {r.scenario} | {r.compensator} | " + " | ".join(cells)
-                     + f" | {r.metrics['var']:.3f} |")
+        lines.append(
+            f"| {r.scenario} | {r.compensator} | "
+            + " | ".join(cells)
+            + f" | {r.metrics['var']:.3f} |"
+        )
     return "\n".join(lines)
 
 
@@ -46,8 +55,13 @@ def table_7_9(results: list[StudyResult]) -> str:
     out = []
     for comp in thesis:
         out.append(f"### {LABELS.get(comp, comp)}\n")
-        head = "| case | " + " | ".join(f"Kano {c}" for c in TABLE_COLUMNS) + " | " + \
-               " | ".join(f"He {c}" for c in TABLE_COLUMNS) + " |"
+        head = (
+            "| case | "
+            + " | ".join(f"Kano {c}" for c in TABLE_COLUMNS)
+            + " | "
+            + " | ".join(f"He {c}" for c in TABLE_COLUMNS)
+            + " |"
+        )
         out.append(head)
         out.append("|---|" + "---|" * (2 * len(TABLE_COLUMNS)))
         sums: dict[tuple[str, str], list[float]] = {}
@@ -65,8 +79,10 @@ def table_7_9(results: list[StudyResult]) -> str:
         avg = []
         for model in ("kano", "he"):
             for col in TABLE_COLUMNS:
-                avg.append(f"{_fmt(float(np.mean(sums[(model, col)])), col)} "
-                           f"({_fmt(float(np.mean(sums[(model, col + '_t')])), col)})")
+                avg.append(
+                    f"{_fmt(float(np.mean(sums[(model, col)])), col)} "
+                    f"({_fmt(float(np.mean(sums[(model, col + '_t')])), col)})"
+                )
         out.append("| **Average** | " + " | ".join(avg) + " |\n")
     return "\n".join(out)
 
@@ -95,12 +111,17 @@ def ranking(results: list[StudyResult], model: str = "kano") -> dict[str, list[i
 def table_7_10(results: list[StudyResult]) -> str:
     ours = ranking(results)
     thesis = thesis_table_7_10()
-    lines = ["| compensator | variability reduction | energy saving | stem movements |",
-             "|---|---|---|---|"]
+    lines = [
+        "| compensator | variability reduction | energy saving | stem movements |",
+        "|---|---|---|---|",
+    ]
     for comp, t in thesis.items():
         o = ours.get(comp, [0, 0, 0])
-        lines.append(f"| {LABELS[comp]} | " + " | ".join(
-            f"{_ord(o[i])} ({_ord(t[i])})" for i in range(3)) + " |")
+        lines.append(
+            f"| {LABELS[comp]} | "
+            + " | ".join(f"{_ord(o[i])} ({_ord(t[i])})" for i in range(3))
+            + " |"
+        )
     return "\n".join(lines)
 
 

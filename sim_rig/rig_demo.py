@@ -76,8 +76,10 @@ class DemoOperator:
 
 def _row(name: str, kpi: dict[str, float], ref: dict[str, float] | None) -> str:
     var_pct = "" if ref is None else f"{100 * (1 - kpi['var'] / ref['var']):7.1f}"
-    return (f"| {name:17s} | {kpi['var']:9.4f} | {var_pct:>7s} | {kpi['ise']:9.4f} | "
-            f"{kpi['max_e']:6.2f} | {kpi['energy']:10.0f} | {kpi['stem_movements']:4.0f} |")
+    return (
+        f"| {name:17s} | {kpi['var']:9.4f} | {var_pct:>7s} | {kpi['ise']:9.4f} | "
+        f"{kpi['max_e']:6.2f} | {kpi['energy']:10.0f} | {kpi['stem_movements']:4.0f} |"
+    )
 
 
 async def _operate(op: DemoOperator, settle_scans: int, run_scans: int, window: int) -> None:
@@ -145,16 +147,34 @@ async def _demo(args: argparse.Namespace) -> int:
     recording = out / "demo-recording.csv"
     recording.unlink(missing_ok=True)
     slave = subprocess.Popen(
-        [sys.executable, "-m", "sim_rig.cli", "serve", "--port", str(modbus_port), "--clock",
-         f"scaled:{speed:g}", "--seed", "1", "--level-cm", "12", "--watchdog-ms", "0",
-         "--log-level", "warning"],
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            sys.executable,
+            "-m",
+            "sim_rig.cli",
+            "serve",
+            "--port",
+            str(modbus_port),
+            "--clock",
+            f"scaled:{speed:g}",
+            "--seed",
+            "1",
+            "--level-cm",
+            "12",
+            "--watchdog-ms",
+            "0",
+            "--log-level",
+            "warning",
+        ],
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     service: Service | None = None
     try:
         await _wait_port(modbus_port, timeout=30)
         async with LocalBroker() as broker:
-            print(f"demo: simulated rig on 127.0.0.1:{modbus_port} ({speed:g}x real time), "
-                  f"{broker.kind} broker on 127.0.0.1:{broker.port}")
+            print(
+                f"demo: simulated rig on 127.0.0.1:{modbus_port} ({speed:g}x real time), "
+                f"{broker.kind} broker on 127.0.0.1:{broker.port}"
+            )
             hmi: dict[str, Any] = {}
             if args.hmi_port:
                 try:
@@ -166,8 +186,12 @@ async def _demo(args: argparse.Namespace) -> int:
             config = ServiceConfig(
                 runtime={"clock": f"scaled:{speed:g}", "period_s": dt},
                 modbus={"port": modbus_port},
-                mqtt={"enabled": True, "port": broker.port, "rig_id": "demo",
-                      "recordings_dir": str(out)},
+                mqtt={
+                    "enabled": True,
+                    "port": broker.port,
+                    "rig_id": "demo",
+                    "recordings_dir": str(out),
+                },
                 recording={"path": str(recording)},
                 hmi=hmi,
                 logging={"level": "warning"},
@@ -188,9 +212,15 @@ async def _demo(args: argparse.Namespace) -> int:
                 listener = asyncio.create_task(op.listen())
                 t0 = time.monotonic()
                 try:
-                    await asyncio.wait({asyncio.ensure_future(_operate(
-                        op, round(settle_s / dt), round(run_s / dt), window)), service_task},
-                        return_when=asyncio.FIRST_COMPLETED)
+                    await asyncio.wait(
+                        {
+                            asyncio.ensure_future(
+                                _operate(op, round(settle_s / dt), round(run_s / dt), window)
+                            ),
+                            service_task,
+                        },
+                        return_when=asyncio.FIRST_COMPLETED,
+                    )
                 finally:
                     listener.cancel()
                     with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
@@ -198,8 +228,10 @@ async def _demo(args: argparse.Namespace) -> int:
             service.stop()
             with contextlib.suppress(asyncio.CancelledError):
                 await service_task
-            print(f"demo: {time.monotonic() - t0:.0f} s wall for "
-                  f"{service.controller.sim_time_s if service.controller else 0:.0f} s simulated")
+            print(
+                f"demo: {time.monotonic() - t0:.0f} s wall for "
+                f"{service.controller.sim_time_s if service.controller else 0:.0f} s simulated"
+            )
     except asyncio.CancelledError:
         print("\ndemo: interrupted, stopping", file=sys.stderr)
         if service is not None:

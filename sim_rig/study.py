@@ -46,7 +46,9 @@ class StudySettings:
     def run_steps(self) -> int:
         steps = round(self.run_s / self.spec.dt)
         if steps < self.window:
-            raise ValueError(f"run_s = {self.run_s} s is shorter than the {self.window}-sample window")
+            raise ValueError(
+                f"run_s = {self.run_s} s is shorter than the {self.window}-sample window"
+            )
         return steps
 
 
@@ -61,7 +63,10 @@ def settled_loop(
     keys = scenarios[0].params.keys()
     params = {k: np.array([s.params[k] for s in scenarios]) for k in keys}
     loop = ClosedLoop(
-        len(scenarios), settings.spec, stiction=(model, params), seed=settings.seed,
+        len(scenarios),
+        settings.spec,
+        stiction=(model, params),
+        seed=settings.seed,
         start_level_cm=START_LEVEL_CM,
     )
     traces = loop.run(settings.settle_steps, sp=settings.spec.tank.h0_cm, record=record)
@@ -155,10 +160,18 @@ def compare(
             full = None
             if keep_traces and settle_tr is not None:
                 full = Traces.concat([settle_tr.select([i]), tr.select([i])])
-            results.append(StudyResult(
-                sc.name, name, per_scenario[i] if name != "none" else {}, _row(m, i),
-                _row(ref_m, i), _row(healthy_m, 0), _row(pct, i), full,
-            ))
+            results.append(
+                StudyResult(
+                    sc.name,
+                    name,
+                    per_scenario[i] if name != "none" else {},
+                    _row(m, i),
+                    _row(ref_m, i),
+                    _row(healthy_m, 0),
+                    _row(pct, i),
+                    full,
+                )
+            )
         if progress:
             progress(j + 1, total)
     return results
@@ -253,8 +266,9 @@ def tune(
         nonlocal evaluations
         xs = np.atleast_2d(x.T).T if x.ndim == 1 else x
         size = xs.shape[1]
-        tr = run_branch(settled, np.zeros(size, dtype=np.intp), compensator,
-                        _decode(compensator, xs), settings)
+        tr = run_branch(
+            settled, np.zeros(size, dtype=np.intp), compensator, _decode(compensator, xs), settings
+        )
         score = M.ise(tr.last(settings.window).error)
         evaluations += size
         best[0] = min(best[0], float(np.min(score)))
@@ -264,11 +278,25 @@ def tune(
         return np.asarray(score)
 
     result = differential_evolution(
-        objective, bounds, maxiter=generations, popsize=1, init=init, mutation=mutation,
-        recombination=crossover, seed=seed, polish=False, vectorized=True, updating="deferred",
+        objective,
+        bounds,
+        maxiter=generations,
+        popsize=1,
+        init=init,
+        mutation=mutation,
+        recombination=crossover,
+        seed=seed,
+        polish=False,
+        vectorized=True,
+        updating="deferred",
         tol=0.0,
     )
-    params = {k: (v.reshape(-1).tolist() if isinstance(v, np.ndarray) and v.size > 1 else
-                  float(np.asarray(v).reshape(-1)[0]))
-              for k, v in _decode(compensator, result.x[:, None]).items()}
+    params = {
+        k: (
+            v.reshape(-1).tolist()
+            if isinstance(v, np.ndarray) and v.size > 1
+            else float(np.asarray(v).reshape(-1)[0])
+        )
+        for k, v in _decode(compensator, result.x[:, None]).items()
+    }
     return TuningResult(scenario.name, compensator, params, float(result.fun), history, evaluations)

@@ -44,7 +44,8 @@ def parse_param(text: str) -> tuple[str, Any]:
     except ValueError:
         if "," in raw:
             raise argparse.ArgumentTypeError(
-                f"--param {key}: list items must be numbers, got {raw!r}") from None
+                f"--param {key}: list items must be numbers, got {raw!r}"
+            ) from None
         return key, raw
 
 
@@ -58,10 +59,18 @@ def add_loop_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dt", type=float, default=0.2, help="scan period, s (default 0.2)")
     g.add_argument("--kc", type=float, default=4.0, help="PI gain, %%/cm")
     g.add_argument("--ti-s", type=float, default=12.0, help="PI integral time, s")
-    g.add_argument("--settle-s", type=float, default=3000.0,
-                   help="uncompensated settling time before the compensator is switched on, s")
-    g.add_argument("--run-s", type=float, default=500.0,
-                   help="time with the compensator on; the window is its end, s")
+    g.add_argument(
+        "--settle-s",
+        type=float,
+        default=3000.0,
+        help="uncompensated settling time before the compensator is switched on, s",
+    )
+    g.add_argument(
+        "--run-s",
+        type=float,
+        default=500.0,
+        help="time with the compensator on; the window is its end, s",
+    )
     g.add_argument("--window", type=int, default=1000, help="metric window, samples")
     g.add_argument("--seed", type=int, default=1, help="noise seed")
 
@@ -69,46 +78,82 @@ def add_loop_options(p: argparse.ArgumentParser) -> None:
 def settings_from(args: argparse.Namespace) -> StudySettings:
     spec = LoopSpec(
         dt=args.dt,
-        tank=TankParams(gain_cm_per_pct=args.gain, tau_s=args.tau_s, integrating=args.integrating,
-                        valve_lag_s=args.valve_lag_s),
+        tank=TankParams(
+            gain_cm_per_pct=args.gain,
+            tau_s=args.tau_s,
+            integrating=args.integrating,
+            valve_lag_s=args.valve_lag_s,
+        ),
         transmitter=TransmitterParams(noise_ma=args.noise_ma),
         pi={"kc": args.kc, "ti_s": args.ti_s},
     )
-    return StudySettings(settle_s=args.settle_s, run_s=args.run_s, window=args.window,
-                         seed=args.seed, spec=spec)
+    return StudySettings(
+        settle_s=args.settle_s, run_s=args.run_s, window=args.window, seed=args.seed, spec=spec
+    )
 
 
 def add_parser(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "study", help="offline closed-loop stiction study",
+        "study",
+        help="offline closed-loop stiction study",
         description="Run the offline closed loop and print the Table 7.9 metrics "
-                    "(ISE%%, max_e%%, Var%%, E%%, SA) over the last window.",
+        "(ISE%%, max_e%%, Var%%, E%%, SA) over the last window.",
     )
-    p.add_argument("--scenario", default="kano/undershoot",
-                   help=f"stiction scenario (default kano/undershoot): {', '.join(scenario_names())}")
-    p.add_argument("--compensator", default="none",
-                   help=f"compensator: {', '.join(COMPENSATORS)} (default none)")
-    p.add_argument("--param", action="append", type=parse_param, default=[], metavar="K=V",
-                   help="compensator parameter (repeat; lists comma-separated: weights=5,5,-4.3,1.4)")
-    p.add_argument("--thesis-params", action="store_true",
-                   help="use the thesis' Chapter 7 parameters for this compensator and scenario")
+    p.add_argument(
+        "--scenario",
+        default="kano/undershoot",
+        help=f"stiction scenario (default kano/undershoot): {', '.join(scenario_names())}",
+    )
+    p.add_argument(
+        "--compensator",
+        default="none",
+        help=f"compensator: {', '.join(COMPENSATORS)} (default none)",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        type=parse_param,
+        default=[],
+        metavar="K=V",
+        help="compensator parameter (repeat; lists comma-separated: weights=5,5,-4.3,1.4)",
+    )
+    p.add_argument(
+        "--thesis-params",
+        action="store_true",
+        help="use the thesis' Chapter 7 parameters for this compensator and scenario",
+    )
     p.add_argument("--json", action="store_true", help="print JSON (no progress bar)")
     p.add_argument("--plot", type=Path, help="write a PNG of PV/SP, OP and stem position")
-    p.add_argument("--table", action="store_true",
-                   help="every compensator x scenario x model with the thesis' parameters")
-    p.add_argument("--out", type=Path, default=Path("study-output"),
-                   help="--table output folder (Markdown table + one PNG per compensator)")
+    p.add_argument(
+        "--table",
+        action="store_true",
+        help="every compensator x scenario x model with the thesis' parameters",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("study-output"),
+        help="--table output folder (Markdown table + one PNG per compensator)",
+    )
     p.add_argument("--tune", choices=["de"], help="tune the compensator's parameters by DE")
     p.add_argument("--population", type=int, default=20)
     p.add_argument("--generations", type=int, default=10)
-    p.add_argument("--recording", type=Path,
-                   help="compute the metrics of the last --window scans of a recording instead")
-    p.add_argument("--reference", type=Path,
-                   help="with --recording: the uncompensated recording (for ISE%%, Var%%, max_e%%)")
-    p.add_argument("--healthy", type=Path,
-                   help="with --recording: the no-stiction recording (for E%%)")
-    p.add_argument("--fir-bound", type=float, default=None,
-                   help="DE-FIR weight bound (default 5: [-5, 5])")
+    p.add_argument(
+        "--recording",
+        type=Path,
+        help="compute the metrics of the last --window scans of a recording instead",
+    )
+    p.add_argument(
+        "--reference",
+        type=Path,
+        help="with --recording: the uncompensated recording (for ISE%%, Var%%, max_e%%)",
+    )
+    p.add_argument(
+        "--healthy", type=Path, help="with --recording: the no-stiction recording (for E%%)"
+    )
+    p.add_argument(
+        "--fir-bound", type=float, default=None, help="DE-FIR weight bound (default 5: [-5, 5])"
+    )
     add_loop_options(p)
 
 
@@ -142,17 +187,25 @@ def _run_single(args: argparse.Namespace, settings: StudySettings) -> int:
             raise ValueError("--thesis-params needs a rig scenario and a compensator")
         params = {**thesis_params(scenario.model, scenario.case)[args.compensator], **params}
     if args.compensator not in COMPENSATORS:
-        raise ValueError(f"unknown compensator {args.compensator!r}; accepted: "
-                         f"{', '.join(COMPENSATORS)}")
+        raise ValueError(
+            f"unknown compensator {args.compensator!r}; accepted: {', '.join(COMPENSATORS)}"
+        )
     # validate before the (long) settling run
     from plc_runtime.blocks import make_compensator
+
     make_compensator(args.compensator, settings.spec.dt, 1, **params)
-    results = compare([scenario], [(args.compensator, [params])], settings,
-                      keep_traces=args.plot is not None)
+    results = compare(
+        [scenario], [(args.compensator, [params])], settings, keep_traces=args.plot is not None
+    )
     r = results[0]
     if args.plot is not None and r.traces is not None:
-        plot_run(r.traces, args.plot, f"{scenario.name}: {LABELS.get(r.compensator)} {params}",
-                 switch_s=settings.settle_s, last_s=settings.run_s + 600.0)
+        plot_run(
+            r.traces,
+            args.plot,
+            f"{scenario.name}: {LABELS.get(r.compensator)} {params}",
+            switch_s=settings.settle_s,
+            last_s=settings.run_s + 600.0,
+        )
     payload = _result_json(r, settings)
     _emit(args, payload, metrics_table(results) + (f"\nplot: {args.plot}" if args.plot else ""))
     return 0
@@ -167,8 +220,7 @@ def _result_json(r: StudyResult, settings: StudySettings) -> dict[str, Any]:
     return d
 
 
-def full_table(settings: StudySettings, progress: Progress | None = None
-               ) -> list[StudyResult]:
+def full_table(settings: StudySettings, progress: Progress | None = None) -> list[StudyResult]:
     """Every thesis compensator in every rig scenario of both models, with Chapter 7 params."""
     results: list[StudyResult] = []
     for m, model in enumerate(RIG_MODELS):
@@ -194,13 +246,22 @@ def _run_table(args: argparse.Namespace, settings: StudySettings) -> int:
     pngs = []
     for comp in ("none", *THESIS_COMPENSATORS):
         runs = [(r.scenario, r.traces) for r in results if r.compensator == comp and r.traces]
-        pngs.append(plot_grid(runs, out / f"{comp}.png", f"{LABELS[comp]} (thesis Chapter 7 "
-                              "parameters); dashed: compensator on",
-                              switch_s=settings.settle_s))
+        pngs.append(
+            plot_grid(
+                runs,
+                out / f"{comp}.png",
+                f"{LABELS[comp]} (thesis Chapter 7 parameters); dashed: compensator on",
+                switch_s=settings.settle_s,
+            )
+        )
     md = _table_markdown(results, settings, elapsed)
     (out / "table.md").write_text(md, encoding="utf-8")
-    payload = {"elapsed_s": elapsed, "results": [_result_json(r, settings) for r in results],
-               "table": str(out / "table.md"), "plots": [str(p) for p in pngs]}
+    payload = {
+        "elapsed_s": elapsed,
+        "results": [_result_json(r, settings) for r in results],
+        "table": str(out / "table.md"),
+        "plots": [str(p) for p in pngs],
+    }
     _emit(args, payload, md + f"\nwritten: {out / 'table.md'}, {len(pngs)} PNGs in {out}/")
     return 0
 
@@ -218,8 +279,13 @@ def _table_markdown(results: list[StudyResult], settings: StudySettings, elapsed
         f"seed {s.seed}. SA = stem direction reversals of at least {s.stem_threshold} %. "
         f"Run time {elapsed:.1f} s.\n\n"
     )
-    return (head + table_7_9(results) + "\n## Table 7.10 ranking, Kano model (ours (thesis))\n\n"
-            + table_7_10(results) + "\n")
+    return (
+        head
+        + table_7_9(results)
+        + "\n## Table 7.10 ranking, Kano model (ours (thesis))\n\n"
+        + table_7_10(results)
+        + "\n"
+    )
 
 
 def _recording_metrics(path: Path, window: int) -> dict[str, Any]:
@@ -237,13 +303,17 @@ def _run_recording(args: argparse.Namespace) -> int:
     from plc_runtime import metrics as M
 
     m = _recording_metrics(args.recording, args.window)
-    payload: dict[str, Any] = {"recording": str(args.recording), "window": args.window,
-                               "metrics": {k: float(v) for k, v in m.items()}}
+    payload: dict[str, Any] = {
+        "recording": str(args.recording),
+        "window": args.window,
+        "metrics": {k: float(v) for k, v in m.items()},
+    }
     if args.reference is not None and args.healthy is not None:
         ref = _recording_metrics(args.reference, args.window)
         healthy = _recording_metrics(args.healthy, args.window)
-        payload["table_7_9"] = {k: float(v) for k, v in
-                                M.thesis_percentages(m, ref, healthy).items()}
+        payload["table_7_9"] = {
+            k: float(v) for k, v in M.thesis_percentages(m, ref, healthy).items()
+        }
     lines = [f"{k}: {v:.6g}" for k, v in payload["metrics"].items()]
     lines += [f"{k}: {v:.1f}" for k, v in payload.get("table_7_9", {}).items()]
     _emit(args, payload, "\n".join(lines))
@@ -255,21 +325,45 @@ def _run_tune(args: argparse.Namespace, settings: StudySettings) -> int:
     if args.compensator in ("none", "lms_fir"):
         raise ValueError("--tune de takes one of: knocker, dither, cr, backlash_inverse, de_fir")
     t0 = time.perf_counter()
-    res = tune(scenario, args.compensator, settings, population=args.population,
-               generations=args.generations, fir_bound=args.fir_bound, seed=args.seed,
-               progress=Progress("tune", enabled=None if not args.json else False))
+    res = tune(
+        scenario,
+        args.compensator,
+        settings,
+        population=args.population,
+        generations=args.generations,
+        fir_bound=args.fir_bound,
+        seed=args.seed,
+        progress=Progress("tune", enabled=None if not args.json else False),
+    )
     elapsed = time.perf_counter() - t0
-    results = compare([scenario], [(args.compensator, [res.params])], settings,
-                      keep_traces=args.plot is not None)
+    results = compare(
+        [scenario], [(args.compensator, [res.params])], settings, keep_traces=args.plot is not None
+    )
     r = results[0]
     if args.plot is not None and r.traces is not None:
-        plot_run(r.traces, args.plot, f"{scenario.name}: DE-tuned {LABELS[r.compensator]}",
-                 switch_s=settings.settle_s, last_s=settings.run_s + 600.0)
-    payload = {"tuned": {"params": res.params, "ise": res.score, "history": res.history,
-                         "evaluations": res.evaluations, "elapsed_s": elapsed},
-               "result": _result_json(r, settings)}
-    text = (f"DE-tuned {args.compensator} on {scenario.name} in {elapsed:.1f} s "
-            f"({res.evaluations} evaluations): {res.params}\nbest ISE per generation: "
-            + ", ".join(f"{h:.4f}" for h in res.history) + "\n" + metrics_table(results))
+        plot_run(
+            r.traces,
+            args.plot,
+            f"{scenario.name}: DE-tuned {LABELS[r.compensator]}",
+            switch_s=settings.settle_s,
+            last_s=settings.run_s + 600.0,
+        )
+    payload = {
+        "tuned": {
+            "params": res.params,
+            "ise": res.score,
+            "history": res.history,
+            "evaluations": res.evaluations,
+            "elapsed_s": elapsed,
+        },
+        "result": _result_json(r, settings),
+    }
+    text = (
+        f"DE-tuned {args.compensator} on {scenario.name} in {elapsed:.1f} s "
+        f"({res.evaluations} evaluations): {res.params}\nbest ISE per generation: "
+        + ", ".join(f"{h:.4f}" for h in res.history)
+        + "\n"
+        + metrics_table(results)
+    )
     _emit(args, payload, text)
     return 0

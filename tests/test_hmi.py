@@ -47,19 +47,25 @@ class Rig:
 
 
 @asynccontextmanager
-async def running_rig(tmp_path: Path, clock: str = "scaled:20",
-                      users: dict[str, str] | None = None) -> AsyncIterator[Rig]:
+async def running_rig(
+    tmp_path: Path, clock: str = "scaled:20", users: dict[str, str] | None = None
+) -> AsyncIterator[Rig]:
     """``users``: an authenticating mosquitto; the rig and the HMI use the first user."""
     slave = SlaveConfig(port=0, clock=ClockSpec.parse(clock), seed=2, watchdog_ms=0)
     user, password = next(iter(users.items())) if users else (None, None)
-    async with LocalBroker("mosquitto" if users else "auto", users=users) as broker, \
-            SimulatedRig(slave) as sim:
+    async with (
+        LocalBroker("mosquitto" if users else "auto", users=users) as broker,
+        SimulatedRig(slave) as sim,
+    ):
         io = ModbusIODevice(ModbusIOConfig(port=sim.port), seed=2)
         await asyncio.wait_for(io.connect(), 15)
-        controller = Controller(io, RuntimeConfig(
-            clock=clock, stiction=BlockSpec(name="kano", params={"S": 45, "J": 15})))
-        config = MqttConfig(port=broker.port, rig_id=RIG, recordings_dir=tmp_path,
-                            username=user, password=password)
+        controller = Controller(
+            io,
+            RuntimeConfig(clock=clock, stiction=BlockSpec(name="kano", params={"S": 45, "J": 15})),
+        )
+        config = MqttConfig(
+            port=broker.port, rig_id=RIG, recordings_dir=tmp_path, username=user, password=password
+        )
         iface = MqttInterface(controller, config)
         iface.tuner = TuningManager(controller, tmp_path)
         loop_task = asyncio.create_task(controller.run())
@@ -79,8 +85,7 @@ async def running_rig(tmp_path: Path, clock: str = "scaled:20",
             controller.stop()
             await asyncio.wait_for(iface.stop(), 10)
             mqtt_task.cancel()
-            await asyncio.wait_for(asyncio.gather(loop_task, mqtt_task,
-                                                  return_exceptions=True), 15)
+            await asyncio.wait_for(asyncio.gather(loop_task, mqtt_task, return_exceptions=True), 15)
             await asyncio.wait_for(io.close(), 10)
 
 
@@ -94,8 +99,13 @@ class Response:
         return json.loads(self.body)
 
 
-async def http(port: int, method: str, path: str, body: bytes | None = None,
-               headers: dict[str, str] | None = None) -> Response:
+async def http(
+    port: int,
+    method: str,
+    path: str,
+    body: bytes | None = None,
+    headers: dict[str, str] | None = None,
+) -> Response:
     """One request over a real socket (the server answers ``Connection: close``)."""
     reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port), 10)
     hdrs = {"Host": f"127.0.0.1:{port}", **(headers or {})}
@@ -112,10 +122,16 @@ async def http(port: int, method: str, path: str, body: bytes | None = None,
     return Response(int(lines[0].split()[1]), parsed, payload)
 
 
-async def post_cmd(port: int, name: str, body: dict[str, Any],
-                   headers: dict[str, str] | None = None) -> Response:
-    return await http(port, "POST", f"/api/cmd/{name}", json.dumps(body).encode(),
-                      {"Content-Type": "application/json", **(headers or {})})
+async def post_cmd(
+    port: int, name: str, body: dict[str, Any], headers: dict[str, str] | None = None
+) -> Response:
+    return await http(
+        port,
+        "POST",
+        f"/api/cmd/{name}",
+        json.dumps(body).encode(),
+        {"Content-Type": "application/json", **(headers or {})},
+    )
 
 
 class SseReader:
@@ -127,8 +143,10 @@ class SseReader:
     @classmethod
     async def open(cls, port: int, headers: str = "") -> SseReader:
         reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port), 10)
-        writer.write(f"GET /api/events HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{headers}"
-                     "Accept: text/event-stream\r\n\r\n".encode())
+        writer.write(
+            f"GET /api/events HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{headers}"
+            "Accept: text/event-stream\r\n\r\n".encode()
+        )
         await writer.drain()
         head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 10)
         assert head.startswith(b"HTTP/1.1 200"), head
@@ -196,8 +214,15 @@ async def test_page_static_snapshot_and_sse_telemetry(tmp_path: Path) -> None:
             scans = [(await sse.until("telemetry"))["scan"] for _ in range(5)]
             assert scans == sorted(scans) and scans[-1] > scans[0]
             t = await sse.until("telemetry")
-            assert {"sp_cm", "pv_cm", "op_pct", "command_pct", "stem_pct", "quality",
-                    "alarms"} <= set(t)
+            assert {
+                "sp_cm",
+                "pv_cm",
+                "op_pct",
+                "command_pct",
+                "stem_pct",
+                "quality",
+                "alarms",
+            } <= set(t)
             health = await sse.until("health")
             assert "lateness_p99_ms" in health
         finally:
@@ -230,14 +255,14 @@ async def test_post_command_goes_through_mqtt_and_returns_the_reply(tmp_path: Pa
                     assert body["reply_to"].startswith(f"{PREFIX}/hmi/")
                     break
 
-        r = await post_cmd(port, "compensator", {"id": "h2", "name": "knocker",
-                                                 "params": {**KNOCKER, "a": 500}})
+        r = await post_cmd(
+            port, "compensator", {"id": "h2", "name": "knocker", "params": {**KNOCKER, "a": 500}}
+        )
         reply = r.json()
         assert r.status == 200 and reply["ok"] is False and reply["id"] == "h2"
         assert "less than or equal to 100" in reply["reason"]
         assert rig.controller.compensator_spec.name == "none"
-        r = await post_cmd(port, "compensator", {"id": "h3", "name": "knocker",
-                                                 "params": KNOCKER})
+        r = await post_cmd(port, "compensator", {"id": "h3", "name": "knocker", "params": KNOCKER})
         assert r.json()["ok"] is True and rig.controller.compensator_spec.name == "knocker"
         assert rig.hmi.latest["state"]["compensator"] == {"name": "knocker", "params": KNOCKER}
         unknown = (await post_cmd(port, "warp", {"id": "h4"})).json()
@@ -247,20 +272,29 @@ async def test_post_command_goes_through_mqtt_and_returns_the_reply(tmp_path: Pa
         tune = (await post_cmd(port, "tune", {"id": "h5", "options": {"population": 1}})).json()
         assert tune["ok"] is False and "population" in tune["reason"]
 
-        bad = await http(port, "POST", "/api/cmd/setpoint", b"{nope",
-                         {"Content-Type": "application/json"})
+        bad = await http(
+            port, "POST", "/api/cmd/setpoint", b"{nope", {"Content-Type": "application/json"}
+        )
         assert bad.status == 400 and "malformed JSON" in bad.json()["reason"]
-        arr = await http(port, "POST", "/api/cmd/setpoint", b"[1]",
-                         {"Content-Type": "application/json"})
+        arr = await http(
+            port, "POST", "/api/cmd/setpoint", b"[1]", {"Content-Type": "application/json"}
+        )
         assert arr.status == 400
-        text = await http(port, "POST", "/api/cmd/setpoint", b'{"id":"x","value_cm":1}',
-                          {"Content-Type": "text/plain"})
+        text = await http(
+            port,
+            "POST",
+            "/api/cmd/setpoint",
+            b'{"id":"x","value_cm":1}',
+            {"Content-Type": "text/plain"},
+        )
         assert text.status == 415  # a cross-site form can not post JSON without a preflight
-        cross = await post_cmd(port, "setpoint", {"id": "x", "value_cm": 1.0},
-                               {"Origin": "http://evil.example"})
+        cross = await post_cmd(
+            port, "setpoint", {"id": "x", "value_cm": 1.0}, {"Origin": "http://evil.example"}
+        )
         assert cross.status == 403
-        big = await http(port, "POST", "/api/cmd/setpoint", b" " * 70_000,
-                         {"Content-Type": "application/json"})
+        big = await http(
+            port, "POST", "/api/cmd/setpoint", b" " * 70_000, {"Content-Type": "application/json"}
+        )
         assert big.status == 413
         assert (await http(port, "GET", "/api/cmd/setpoint")).status == 405
         assert rig.controller.setpoint == 16.5
@@ -269,8 +303,9 @@ async def test_post_command_goes_through_mqtt_and_returns_the_reply(tmp_path: Pa
 async def test_recording_start_stop_and_download(tmp_path: Path) -> None:
     async with running_rig(tmp_path) as rig:
         port = rig.hmi.port
-        start = (await post_cmd(port, "record", {"id": "r1", "action": "start",
-                                                 "file": "hmi.csv"})).json()
+        start = (
+            await post_cmd(port, "record", {"id": "r1", "action": "start", "file": "hmi.csv"})
+        ).json()
         assert start["ok"] and start["file"].endswith("hmi.csv")
         await asyncio.sleep(0.5)
         stop = (await post_cmd(port, "record", {"id": "r2", "action": "stop"})).json()
@@ -283,8 +318,12 @@ async def test_recording_start_stop_and_download(tmp_path: Path) -> None:
         assert dl.body == (tmp_path / "hmi.csv").read_bytes()
         assert len(dl.body.decode().splitlines()) == stop["rows"] + 1
         (tmp_path / "secret.key").write_text("x")
-        for bad in ("/recordings/secret.key", "/recordings/..%2Fetc%2Fpasswd",
-                    "/recordings/nope.csv", "/recordings/"):
+        for bad in (
+            "/recordings/secret.key",
+            "/recordings/..%2Fetc%2Fpasswd",
+            "/recordings/nope.csv",
+            "/recordings/",
+        ):
             assert (await http(port, "GET", bad)).status == 404, bad
 
 
@@ -296,6 +335,7 @@ async def test_kpi_table_and_tuning_progress_from_mqtt(tmp_path: Path) -> None:
         async with HmiServer(config, "127.0.0.1", 0) as hmi:
             await asyncio.wait_for(hmi.connected.wait(), 10)
             async with aiomqtt.Client("127.0.0.1", broker.port, identifier="fake-rig") as c:
+
                 async def pub(sub: str, doc: Any) -> None:
                     await c.publish(f"{PREFIX}/{sub}", json.dumps(doc), qos=1)
 
@@ -303,20 +343,55 @@ async def test_kpi_table_and_tuning_progress_from_mqtt(tmp_path: Path) -> None:
                 knock = {"name": "knocker", "params": KNOCKER}
                 kano = {"model": "kano", "params": {"S": 45, "J": 15}}
                 await pub("state", {"scan": 0, "compensator": none, "stiction": kano})
-                await pub("kpi", {"scan": 1500, "window": 1000, "compensator": none,
-                                  "stiction": kano, "kpi": {"ise": 2.0, "samples": 1000.0}})
+                await pub(
+                    "kpi",
+                    {
+                        "scan": 1500,
+                        "window": 1000,
+                        "compensator": none,
+                        "stiction": kano,
+                        "kpi": {"ise": 2.0, "samples": 1000.0},
+                    },
+                )
                 await pub("state", {"scan": 2000, "compensator": knock, "stiction": kano})
-                await pub("kpi", {"scan": 2500, "window": 1000, "compensator": knock,
-                                  "stiction": kano, "kpi": {"ise": 1.5, "samples": 1000.0}})
-                await pub("kpi", {"scan": 3000, "window": 1000, "compensator": knock,
-                                  "stiction": kano, "kpi": {"ise": 0.5, "samples": 1000.0}})
-                await pub("kpi", {"scan": 3200, "window": 1000, "compensator": none,
-                                  "stiction": kano, "kpi": {"ise": 9.0, "samples": 1000.0}})
+                await pub(
+                    "kpi",
+                    {
+                        "scan": 2500,
+                        "window": 1000,
+                        "compensator": knock,
+                        "stiction": kano,
+                        "kpi": {"ise": 1.5, "samples": 1000.0},
+                    },
+                )
+                await pub(
+                    "kpi",
+                    {
+                        "scan": 3000,
+                        "window": 1000,
+                        "compensator": knock,
+                        "stiction": kano,
+                        "kpi": {"ise": 0.5, "samples": 1000.0},
+                    },
+                )
+                await pub(
+                    "kpi",
+                    {
+                        "scan": 3200,
+                        "window": 1000,
+                        "compensator": none,
+                        "stiction": kano,
+                        "kpi": {"ise": 9.0, "samples": 1000.0},
+                    },
+                )
                 for i, ev in enumerate(["started", "evaluated", "evaluated"]):
                     await pub("tune/progress", {"event": ev, "evaluations": i, "last_score": 1.0})
                 deadline = time.monotonic() + 5
-                while len(hmi.tune_events) < 3 or len(hmi.kpi_rows) < 2 or \
-                        next(iter(hmi.kpi_rows.values()))["kpi"]["ise"] != 2.0:
+                while (
+                    len(hmi.tune_events) < 3
+                    or len(hmi.kpi_rows) < 2
+                    or next(iter(hmi.kpi_rows.values()))["kpi"]["ise"] != 2.0
+                ):
                     assert time.monotonic() < deadline, (hmi.kpi_rows, hmi.tune_events)
                     await asyncio.sleep(0.02)
                 await asyncio.sleep(0.2)
@@ -327,8 +402,14 @@ async def test_kpi_table_and_tuning_progress_from_mqtt(tmp_path: Path) -> None:
 
 
 async def test_authentication_is_required_when_mqtt_has_it(tmp_path: Path) -> None:
-    config = MqttConfig(port=free_port(), rig_id=RIG, username="op", password="s3cret",
-                        recordings_dir=tmp_path, reconnect_min_s=5.0)
+    config = MqttConfig(
+        port=free_port(),
+        rig_id=RIG,
+        username="op",
+        password="s3cret",
+        recordings_dir=tmp_path,
+        reconnect_min_s=5.0,
+    )
     async with HmiServer(config, "127.0.0.1", 0) as hmi:
         port = hmi.port
 
@@ -361,8 +442,12 @@ async def test_authenticated_broker_and_hmi_end_to_end(tmp_path: Path) -> None:
         sse = await SseReader.open(port, f"Authorization: Basic {token}\r\n")
         try:
             assert (await sse.until("snapshot"))["auth"] is True
-            r = await post_cmd(port, "setpoint", {"id": "au1", "value_cm": 14.0},
-                               {"Authorization": f"Basic {token}"})
+            r = await post_cmd(
+                port,
+                "setpoint",
+                {"id": "au1", "value_cm": 14.0},
+                {"Authorization": f"Basic {token}"},
+            )
             assert r.status == 200 and r.json()["ok"] is True
             assert (await sse.until("state"))["setpoint_cm"] == 14.0
         finally:
@@ -391,10 +476,19 @@ def _start_chromium(webdriver: Any, profile: str) -> Any:
 
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM
-    for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                "--no-first-run", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
-                "--window-size=1680,1400", "--hide-scrollbars"):
+    for arg in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--window-size=1680,1400",
+        "--hide-scrollbars",
+    ):
         options.add_argument(arg)
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
 
@@ -448,7 +542,8 @@ def _drive_page(driver: Any, url: str) -> dict[str, Any]:
 def _screenshot(driver: Any, path: str) -> None:
     driver.execute_script("window.scrollTo(0, 0)")
     height, chrome = driver.execute_script(
-        "return [document.documentElement.scrollHeight, window.outerHeight - window.innerHeight]")
+        "return [document.documentElement.scrollHeight, window.outerHeight - window.innerHeight]"
+    )
     driver.set_window_size(1680, int(height) + int(chrome) + 4)
     time.sleep(0.5)
     driver.save_screenshot(path)
@@ -458,19 +553,37 @@ async def _stage_for_screenshot(rig: Rig) -> None:
     """Only with TANKRIG_HMI_SCREENSHOT: a recording, a few compensators measured for the KPI
     table (as an MQTT user would do it) and a short tuning run, shown on the page."""
     port = rig.hmi.port
-    assert (await post_cmd(port, "record", {"id": "s1", "action": "start",
-                                            "file": "session.csv"})).json()["ok"]
-    tried = [("none", {}), ("dither", {"amplitude": 20, "frequency_hz": 0.2}),
-             ("cr", {"a": 30}), ("backlash_inverse", {"d_plus": 30}), ("knocker", KNOCKER)]
+    assert (
+        await post_cmd(port, "record", {"id": "s1", "action": "start", "file": "session.csv"})
+    ).json()["ok"]
+    tried = [
+        ("none", {}),
+        ("dither", {"amplitude": 20, "frequency_hz": 0.2}),
+        ("cr", {"a": 30}),
+        ("backlash_inverse", {"d_plus": 30}),
+        ("knocker", KNOCKER),
+    ]
     for i, (name, params) in enumerate(tried):
-        ack = await post_cmd(port, "compensator", {"id": f"s-c{i}", "name": name,
-                                                   "params": params})
+        ack = await post_cmd(port, "compensator", {"id": f"s-c{i}", "name": name, "params": params})
         assert ack.json()["ok"], ack.json()
         await asyncio.sleep(4.0)
         assert (await post_cmd(port, "kpi", {"id": f"s-k{i}", "window": 350})).json()["ok"]
-    tune = await post_cmd(port, "tune", {"id": "s2", "options": {
-        "compensator": "knocker", "population": 6, "generations": 3, "window_scans": 150,
-        "settle_scans": 50, "baseline_scans": 100, "verify_scans": 100}})
+    tune = await post_cmd(
+        port,
+        "tune",
+        {
+            "id": "s2",
+            "options": {
+                "compensator": "knocker",
+                "population": 6,
+                "generations": 3,
+                "window_scans": 150,
+                "settle_scans": 50,
+                "baseline_scans": 100,
+                "verify_scans": 100,
+            },
+        },
+    )
     assert tune.json()["ok"], tune.json()
     await asyncio.sleep(20.0)
 
@@ -488,10 +601,11 @@ async def test_page_in_headless_chromium(tmp_path: Path, monkeypatch: pytest.Mon
                 assert out["ack_text"].startswith("✓ acknowledged at scan")
                 assert "knocker" in out["active_text"] and "a=30" in out["active_text"]
                 # visible in the retained state as every MQTT user sees it
-                assert rig.hmi.latest["state"]["compensator"] == {"name": "knocker",
-                                                                  "params": KNOCKER}
-                assert rig.iface.state()["compensator"] == {"name": "knocker",
-                                                            "params": KNOCKER}
+                assert rig.hmi.latest["state"]["compensator"] == {
+                    "name": "knocker",
+                    "params": KNOCKER,
+                }
+                assert rig.iface.state()["compensator"] == {"name": "knocker", "params": KNOCKER}
                 assert "rejected" in out["reject_text"] and "err" in out["reject_class"]
                 assert "less than or equal to 100" in out["reject_text"]
                 assert "a=30" in out["active_after_reject"]  # not the typed value

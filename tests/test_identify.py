@@ -36,15 +36,16 @@ async def recorded_hil_loop(
     csv: Path, scans: int, seed: int = 1
 ) -> AsyncIterator[tuple[SimulatedRig, Controller]]:
     """Kano-undershoot loop against the slave (lockstep), recorded to ``csv`` for ``scans``."""
-    slave = SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=seed,
-                        initial_level_cm=12.0)
+    slave = SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=seed, initial_level_cm=12.0)
     async with SimulatedRig(slave) as rig:
         io = ModbusIODevice(ModbusIOConfig(port=rig.port, timeout_s=0.2), seed=seed)
         await io.connect()
         recorder = Recorder(csv)
-        c = Controller(io, RuntimeConfig(clock="lockstep",
-                                         stiction=BlockSpec(name="kano", params=KANO_US)),
-                       recorder=recorder)
+        c = Controller(
+            io,
+            RuntimeConfig(clock="lockstep", stiction=BlockSpec(name="kano", params=KANO_US)),
+            recorder=recorder,
+        )
         try:
             await c.run(scans)
             recorder.close()
@@ -85,8 +86,10 @@ async def test_fit_recovers_K_and_tau_from_a_hil_recording(tmp_path: Path) -> No
     rec = read_recording(csv)
     assert len(rec.pv) == 6000
     fit = fit_tank(rec, TankParams(**WRONG))
-    print(f"\nHIL fit: K = {fit.gain_cm_per_pct:.3f} cm/%, tau = {fit.tau_s:.1f} s, "
-          f"rms {fit.rms_error_cm:.3f} cm over {fit.samples} samples, {fit.nfev} evaluations")
+    print(
+        f"\nHIL fit: K = {fit.gain_cm_per_pct:.3f} cm/%, tau = {fit.tau_s:.1f} s, "
+        f"rms {fit.rms_error_cm:.3f} cm over {fit.samples} samples, {fit.nfev} evaluations"
+    )
     assert fit.success
     assert fit.gain_cm_per_pct == pytest.approx(TRUE_K, rel=0.03)
     assert fit.tau_s == pytest.approx(TRUE_TAU, rel=0.03)
@@ -112,9 +115,15 @@ async def test_digital_twin_tunes_offline_and_verifies_on_the_live_loop(tmp_path
     async with recorded_hil_loop(tmp_path / "run.csv", 6000) as (_rig, c):
         fit = fit_tank(read_recording(tmp_path / "run.csv"), TankParams(**WRONG))
         settings = StudySettings(settle_s=1500.0, run_s=300.0)
-        result = tune_offline(fit, (c.stiction_spec.name, c.stiction_spec.params),
-                              settings=settings, population=20, generations=10, seed=0,
-                              pi={"kc": 4.0, "ti_s": 12.0})
+        result = tune_offline(
+            fit,
+            (c.stiction_spec.name, c.stiction_spec.params),
+            settings=settings,
+            population=20,
+            generations=10,
+            seed=0,
+            pi={"kc": 4.0, "ti_s": 12.0},
+        )
         assert result.compensator == "de_fir" and len(result.params["weights"]) == 4
         cfg = verify_config(result, settle_scans=500, window_scans=1000, max_error_cm=10.0)
         out = await run_paced(c, OnlineTuner(c, cfg))
@@ -122,7 +131,9 @@ async def test_digital_twin_tunes_offline_and_verifies_on_the_live_loop(tmp_path
     assert c.compensator_spec == BlockSpec(name="de_fir", params=result.params)
     assert out.baseline is not None and out.verification is not None
     reduction = out.variance_reduction_pct
-    print(f"\ndigital twin: K {fit.gain_cm_per_pct:.3f}, tau {fit.tau_s:.1f}; offline ISE "
-          f"{result.score:.4f}, weights {result.params['weights']}; live var "
-          f"{out.baseline['var']:.3f} -> {out.verification['var']:.4f} cm² ({reduction:.2f} %)")
+    print(
+        f"\ndigital twin: K {fit.gain_cm_per_pct:.3f}, tau {fit.tau_s:.1f}; offline ISE "
+        f"{result.score:.4f}, weights {result.params['weights']}; live var "
+        f"{out.baseline['var']:.3f} -> {out.verification['var']:.4f} cm² ({reduction:.2f} %)"
+    )
     assert reduction is not None and reduction > 95.0

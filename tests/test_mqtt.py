@@ -43,7 +43,7 @@ class Operator:
 
     async def _listen(self) -> None:
         async for m in self.client.messages:
-            sub = str(m.topic)[len(PREFIX) + 1:]
+            sub = str(m.topic)[len(PREFIX) + 1 :]
             if sub.startswith("cmd/"):
                 continue
             raw = bytes(m.payload) if isinstance(m.payload, bytes | bytearray) else b""
@@ -59,8 +59,9 @@ class Operator:
                     self.replies[doc["id"]] = doc
                     self.events.setdefault(doc["id"], asyncio.Event()).set()
 
-    async def command(self, name: str, body: dict[str, Any], timeout: float = 10.0
-                      ) -> dict[str, Any]:
+    async def command(
+        self, name: str, body: dict[str, Any], timeout: float = 10.0
+    ) -> dict[str, Any]:
         cid = body["id"]
         event = self.events.setdefault(cid, asyncio.Event())
         event.clear()
@@ -94,13 +95,13 @@ async def running_rig(
         io = ModbusIODevice(ModbusIOConfig(port=rig.port), seed=2)
         await io.connect()
         controller = Controller(io, RuntimeConfig(clock=clock))
-        iface = MqttInterface(controller, MqttConfig(
-            port=broker.port, rig_id="test", recordings_dir=tmp_path, **mqtt))
+        iface = MqttInterface(
+            controller, MqttConfig(port=broker.port, rig_id="test", recordings_dir=tmp_path, **mqtt)
+        )
         loop_task = asyncio.create_task(controller.run())
         mqtt_task = asyncio.create_task(iface.run())
         await asyncio.wait_for(iface.connected.wait(), 10)
-        async with aiomqtt.Client("127.0.0.1", broker.port,
-                                  identifier="operator") as client:
+        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="operator") as client:
             op = Operator(client)
             await op.start()
             await op.wait_for("state")
@@ -128,15 +129,19 @@ SEVEN = [
 
 async def test_switch_through_all_compensators_and_back(tmp_path: Path) -> None:
     async with running_rig(tmp_path) as (controller, _, op, _b):
-        reply = await op.command("stiction", {"id": "s1", "model": "kano",
-                                              "params": {"S": 45, "J": 15}})
+        reply = await op.command(
+            "stiction", {"id": "s1", "model": "kano", "params": {"S": 45, "J": 15}}
+        )
         assert reply["ok"] and isinstance(reply["applied_at_scan"], int)
         last_scan = reply["applied_at_scan"]
         for i, (name, params) in enumerate(SEVEN):
-            reply = await op.command("compensator", {"id": f"c{i}", "name": name,
-                                                     "params": params})
-            assert reply == {"id": f"c{i}", "ok": True, "reason": None,
-                             "applied_at_scan": reply["applied_at_scan"]}
+            reply = await op.command("compensator", {"id": f"c{i}", "name": name, "params": params})
+            assert reply == {
+                "id": f"c{i}",
+                "ok": True,
+                "reason": None,
+                "applied_at_scan": reply["applied_at_scan"],
+            }
             assert reply["applied_at_scan"] >= last_scan
             last_scan = reply["applied_at_scan"]
             state = op.latest["state"]  # published before the reply
@@ -162,38 +167,70 @@ def _invalid_payloads(rng: random.Random, n: int) -> list[tuple[str, bytes]]:
         lambda i: ("pi", b"[1, 2, 3]"),
         lambda i: ("warp", json.dumps({"id": f"f{i}"}).encode()),
         lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "turbo"}).encode()),
-        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
-                                              "params": {"a": rng.uniform(101, 1e6),
-                                                         "tau_s": 1, "period_s": 5}}).encode()),
-        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
-                                              "params": {"a": "big", "tau_s": 1,
-                                                         "period_s": 5}}).encode()),
-        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "dither",
-                                              "params": {"amplitude": 5,
-                                                         "frequency_hz": 99}}).encode()),
-        lambda i: ("stiction", json.dumps({"id": f"f{i}", "model": "kano",
-                                           "params": {"S": -rng.uniform(0.1, 50),
-                                                      "J": 5}}).encode()),
-        lambda i: ("stiction", json.dumps({"id": f"f{i}", "model": "he",
-                                           "params": {"fs": 5, "fd": 9}}).encode()),
-        lambda i: ("setpoint", json.dumps({"id": f"f{i}",
-                                           "value_cm": rng.choice([-1, 31, 1e9])}).encode()),
+        lambda i: (
+            "compensator",
+            json.dumps(
+                {
+                    "id": f"f{i}",
+                    "name": "knocker",
+                    "params": {"a": rng.uniform(101, 1e6), "tau_s": 1, "period_s": 5},
+                }
+            ).encode(),
+        ),
+        lambda i: (
+            "compensator",
+            json.dumps(
+                {
+                    "id": f"f{i}",
+                    "name": "knocker",
+                    "params": {"a": "big", "tau_s": 1, "period_s": 5},
+                }
+            ).encode(),
+        ),
+        lambda i: (
+            "compensator",
+            json.dumps(
+                {"id": f"f{i}", "name": "dither", "params": {"amplitude": 5, "frequency_hz": 99}}
+            ).encode(),
+        ),
+        lambda i: (
+            "stiction",
+            json.dumps(
+                {"id": f"f{i}", "model": "kano", "params": {"S": -rng.uniform(0.1, 50), "J": 5}}
+            ).encode(),
+        ),
+        lambda i: (
+            "stiction",
+            json.dumps({"id": f"f{i}", "model": "he", "params": {"fs": 5, "fd": 9}}).encode(),
+        ),
+        lambda i: (
+            "setpoint",
+            json.dumps({"id": f"f{i}", "value_cm": rng.choice([-1, 31, 1e9])}).encode(),
+        ),
         lambda i: ("setpoint", b'{"id": "n%d", "value_cm": NaN}' % i),
         lambda i: ("setpoint", json.dumps({"id": f"f{i}", "value_cm": "15"}).encode()),
         lambda i: ("setpoint", json.dumps({"value_cm": 15}).encode()),
         lambda i: ("pi", json.dumps({"id": f"f{i}", "kc": rng.choice([0, -4, 1e6])}).encode()),
         lambda i: ("pi", json.dumps({"id": f"f{i}"}).encode()),
         lambda i: ("mode", json.dumps({"id": f"f{i}", "mode": "turbo"}).encode()),
-        lambda i: ("mode", json.dumps({"id": f"f{i}", "mode": "manual",
-                                       "output_pct": 120}).encode()),
+        lambda i: (
+            "mode",
+            json.dumps({"id": f"f{i}", "mode": "manual", "output_pct": 120}).encode(),
+        ),
         lambda i: ("safe_action", json.dumps({"id": f"f{i}", "action": "safe_output"}).encode()),
-        lambda i: ("record", json.dumps({"id": f"f{i}", "action": "start",
-                                         "file": "../../etc/passwd"}).encode()),
+        lambda i: (
+            "record",
+            json.dumps({"id": f"f{i}", "action": "start", "file": "../../etc/passwd"}).encode(),
+        ),
         lambda i: ("kpi", json.dumps({"id": f"f{i}", "window": 1}).encode()),
-        lambda i: (rng.choice(names), json.dumps({"id": f"f{i}", "extra": 1,
-                                                  "x" * 10: [1] * 5}).encode()),
-        lambda i: ("compensator", json.dumps({"id": f"f{i}", "name": "knocker",
-                                              "params": {"a": "x" * 20000}}).encode()),
+        lambda i: (
+            rng.choice(names),
+            json.dumps({"id": f"f{i}", "extra": 1, "x" * 10: [1] * 5}).encode(),
+        ),
+        lambda i: (
+            "compensator",
+            json.dumps({"id": f"f{i}", "name": "knocker", "params": {"a": "x" * 20000}}).encode(),
+        ),
     ]
     for i in range(n):
         out.append(makers[i % len(makers)](i))
@@ -220,9 +257,17 @@ async def test_fuzzed_commands_are_all_rejected_and_change_nothing(tmp_path: Pat
         after = {k: v for k, v in controller.state().items() if k != "scan"}
         assert after == before
         reasons = " ".join(r["reason"] for r in op.all_replies)
-        for expected in ("malformed JSON", "unknown command", "unknown compensator",
-                         "greater than or equal", "value_cm", "payload too large", "Nyquist",
-                         "|fd| must not exceed fs", "KnockerParams: a: Input should be a valid number"):
+        for expected in (
+            "malformed JSON",
+            "unknown command",
+            "unknown compensator",
+            "greater than or equal",
+            "value_cm",
+            "payload too large",
+            "Nyquist",
+            "|fd| must not exceed fs",
+            "KnockerParams: a: Input should be a valid number",
+        ):
             assert expected in reasons, expected
         # still works afterwards
         ok = await op.command("setpoint", {"id": "after", "value_cm": 16.0})
@@ -257,23 +302,28 @@ async def test_mqtt5_response_topic_and_correlation_data(tmp_path: Path) -> None
     async with running_rig(tmp_path) as (_, _iface, op, broker):
         if not broker.supports_mqtt5:
             pytest.skip("embedded broker speaks MQTT 3.1.1 only")
-        async with aiomqtt.Client("127.0.0.1", broker.port, identifier="v5op",
-                                  protocol=aiomqtt.ProtocolVersion.V5) as c5:
+        async with aiomqtt.Client(
+            "127.0.0.1", broker.port, identifier="v5op", protocol=aiomqtt.ProtocolVersion.V5
+        ) as c5:
             await c5.subscribe("ops/me/answers", qos=1)
             props = Properties(PacketTypes.PUBLISH)
             props.ResponseTopic = "ops/me/answers"
             props.CorrelationData = b"corr-42"
-            await c5.publish(f"{PREFIX}/cmd/setpoint", json.dumps({"id": "v5",
-                                                                   "value_cm": 14.0}),
-                             qos=1, properties=props)
+            await c5.publish(
+                f"{PREFIX}/cmd/setpoint",
+                json.dumps({"id": "v5", "value_cm": 14.0}),
+                qos=1,
+                properties=props,
+            )
             async with asyncio.timeout(10):
                 async for m in c5.messages:
                     assert json.loads(m.payload)["ok"] is True  # type: ignore[arg-type]
                     assert m.properties is not None
                     assert m.properties.CorrelationData == b"corr-42"
                     break
-        body_reply = await op.command("setpoint", {"id": "rt", "value_cm": 15.0,
-                                                   "reply_to": f"{PREFIX}/replies/me"})
+        body_reply = await op.command(
+            "setpoint", {"id": "rt", "value_cm": 15.0, "reply_to": f"{PREFIX}/replies/me"}
+        )
         assert body_reply["ok"]
         assert op.latest["replies/me"]["id"] == "rt"
 
@@ -288,8 +338,9 @@ async def test_embedded_broker_fallback_to_mqtt_311(tmp_path: Path) -> None:
 async def test_broker_killed_and_restarted_mid_run(tmp_path: Path) -> None:
     # real time (0.2 s scans): an overrun needs a 200 ms hiccup, beyond this VM's stalls, so any
     # overrun here would be the MQTT side blocking the loop
-    async with running_rig(tmp_path, clock="realtime", reconnect_min_s=0.1,
-                           reconnect_max_s=0.5) as (controller, iface, _op, broker):
+    async with running_rig(
+        tmp_path, clock="realtime", reconnect_min_s=0.1, reconnect_max_s=0.5
+    ) as (controller, iface, _op, broker):
         await asyncio.sleep(1.0)
         overruns_before = controller.stats.overruns
         scans_before = controller.scan_count

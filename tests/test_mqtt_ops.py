@@ -23,7 +23,7 @@ PREFIX = "tankrig/t"
 
 async def _collect(client: aiomqtt.Client, store: dict[str, list[Any]]) -> None:
     async for m in client.messages:
-        sub = str(m.topic)[len(PREFIX) + 1:]
+        sub = str(m.topic)[len(PREFIX) + 1 :]
         try:
             store.setdefault(sub, []).append(json.loads(bytes(m.payload)))  # type: ignore[arg-type]
         except ValueError:
@@ -40,18 +40,20 @@ async def _wait(store: dict[str, list[Any]], sub: str, pred: Any, timeout: float
 
 
 async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
-    tmp_path: Path
+    tmp_path: Path,
 ) -> None:
     slave = SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=4, initial_level_cm=12.0)
     async with LocalBroker() as broker, SimulatedRig(slave) as rig:
         io = ModbusIODevice(ModbusIOConfig(port=rig.port))
         await io.connect()
-        c = Controller(io, RuntimeConfig(clock="lockstep",
-                                         stiction=BlockSpec(name="kano",
-                                                            params={"S": 45, "J": 15})))
+        c = Controller(
+            io,
+            RuntimeConfig(
+                clock="lockstep", stiction=BlockSpec(name="kano", params={"S": 45, "J": 15})
+            ),
+        )
         await c.run(3000)  # a limit cycle to tune against
-        iface = MqttInterface(c, MqttConfig(port=broker.port, rig_id="t",
-                                            recordings_dir=tmp_path))
+        iface = MqttInterface(c, MqttConfig(port=broker.port, rig_id="t", recordings_dir=tmp_path))
         iface.tuner = TuningManager(c, tmp_path)
         tasks = [asyncio.create_task(c.run()), asyncio.create_task(iface.run())]
         await asyncio.wait_for(iface.connected.wait(), 10)
@@ -59,16 +61,30 @@ async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
         async with aiomqtt.Client("127.0.0.1", broker.port) as op:
             await op.subscribe(f"{PREFIX}/#", qos=1)
             listener = asyncio.create_task(_collect(op, store))
-            options = {"population": 5, "generations": 1, "window_scans": 60,
-                       "settle_scans": 20, "baseline_scans": 0, "verify_scans": 60, "seed": 2}
-            await op.publish(f"{PREFIX}/cmd/tune", json.dumps(
-                {"id": "t1", "method": "de", "options": options}), qos=1)
+            options = {
+                "population": 5,
+                "generations": 1,
+                "window_scans": 60,
+                "settle_scans": 20,
+                "baseline_scans": 0,
+                "verify_scans": 60,
+                "seed": 2,
+            }
+            await op.publish(
+                f"{PREFIX}/cmd/tune",
+                json.dumps({"id": "t1", "method": "de", "options": options}),
+                qos=1,
+            )
             ack = await _wait(store, "reply", lambda d: d.get("id") == "t1")
             assert ack["ok"] and ack["total_evaluations"] == 10
             # while tuning, the compensator belongs to the tuner
-            await op.publish(f"{PREFIX}/cmd/compensator", json.dumps(
-                {"id": "c1", "name": "knocker", "params": {"a": 1, "tau_s": 1,
-                                                            "period_s": 5}}), qos=1)
+            await op.publish(
+                f"{PREFIX}/cmd/compensator",
+                json.dumps(
+                    {"id": "c1", "name": "knocker", "params": {"a": 1, "tau_s": 1, "period_s": 5}}
+                ),
+                qos=1,
+            )
             busy = await _wait(store, "reply", lambda d: d.get("id") == "c1")
             assert not busy["ok"] and "tune_cancel" in busy["reason"]
             result = await _wait(store, "tune/result", lambda d: d.get("run_id") == "t1")
@@ -80,8 +96,11 @@ async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
             assert c.compensator_spec.params == result["best_params"]
             # a second run, cancelled: the compensator before it is restored
             before = c.compensator_spec
-            await op.publish(f"{PREFIX}/cmd/tune", json.dumps(
-                {"id": "t2", "method": "de", "options": {**options, "generations": 5}}), qos=1)
+            await op.publish(
+                f"{PREFIX}/cmd/tune",
+                json.dumps({"id": "t2", "method": "de", "options": {**options, "generations": 5}}),
+                qos=1,
+            )
             assert (await _wait(store, "reply", lambda d: d.get("id") == "t2"))["ok"]
             await _wait(store, "tune/progress", lambda d: d.get("evaluations", 0) >= 2)
             await op.publish(f"{PREFIX}/cmd/tune_cancel", json.dumps({"id": "x1"}), qos=1)
@@ -103,8 +122,10 @@ async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
         await io.close()
 
 
-@pytest.mark.skipif(shutil.which("mosquitto") is None or shutil.which("mosquitto_passwd") is None,
-                    reason="needs mosquitto and mosquitto_passwd")
+@pytest.mark.skipif(
+    shutil.which("mosquitto") is None or shutil.which("mosquitto_passwd") is None,
+    reason="needs mosquitto and mosquitto_passwd",
+)
 async def test_username_and_password_are_used_and_required(tmp_path: Path) -> None:
     users = {"tankrig": "rig-secret", "operator": "op-secret"}
     slave = SlaveConfig(port=0, clock=ClockSpec.parse("scaled:5"), watchdog_ms=0)
@@ -112,18 +133,21 @@ async def test_username_and_password_are_used_and_required(tmp_path: Path) -> No
         io = ModbusIODevice(ModbusIOConfig(port=rig.port))
         await io.connect()
         c = Controller(io, RuntimeConfig(clock="scaled:5"))
-        iface = MqttInterface(c, MqttConfig(port=broker.port, rig_id="t", username="tankrig",
-                                            password="rig-secret"))
+        iface = MqttInterface(
+            c, MqttConfig(port=broker.port, rig_id="t", username="tankrig", password="rig-secret")
+        )
         tasks = [asyncio.create_task(c.run()), asyncio.create_task(iface.run())]
         await asyncio.wait_for(iface.connected.wait(), 10)
         with pytest.raises(aiomqtt.MqttError):
             async with aiomqtt.Client("127.0.0.1", broker.port, timeout=3):
                 pass
-        async with aiomqtt.Client("127.0.0.1", broker.port, username="operator",
-                                  password="op-secret") as op:
+        async with aiomqtt.Client(
+            "127.0.0.1", broker.port, username="operator", password="op-secret"
+        ) as op:
             await op.subscribe(f"{PREFIX}/reply", qos=1)
-            await op.publish(f"{PREFIX}/cmd/setpoint", json.dumps({"id": "a", "value_cm": 16}),
-                             qos=1)
+            await op.publish(
+                f"{PREFIX}/cmd/setpoint", json.dumps({"id": "a", "value_cm": 16}), qos=1
+            )
             async with asyncio.timeout(10):
                 async for m in op.messages:
                     assert json.loads(bytes(m.payload))["ok"]  # type: ignore[arg-type]

@@ -11,10 +11,24 @@ from pathlib import Path
 from plc_runtime.recorder import COLUMNS, Recorder, read_recording
 
 
-def _row(i: int) -> tuple[float, int, float, float, float, float, float, float, str, str, str,
-                          str, str]:
-    return (i * 0.2, i, 15.0, 15.0 + 0.01 * i, 17.5, 22.0, 23.0, 22.5, "good", "", "auto",
-            "none", "kano")
+def _row(
+    i: int,
+) -> tuple[float, int, float, float, float, float, float, float, str, str, str, str, str]:
+    return (
+        i * 0.2,
+        i,
+        15.0,
+        15.0 + 0.01 * i,
+        17.5,
+        22.0,
+        23.0,
+        22.5,
+        "good",
+        "",
+        "auto",
+        "none",
+        "kano",
+    )
 
 
 def test_rotation_keeps_backups_and_every_file_is_readable(tmp_path: Path) -> None:

@@ -111,7 +111,7 @@ async def test_slave_restarts_are_ridden_through_20_times() -> None:
             while not (io.connected and samples[-1].quality == "good"):
                 assert time.monotonic() < deadline, "did not reconnect"
                 await asyncio.sleep(0.01)
-            resumed = next(s for s in samples[n_before + first_bad:] if s.quality == "good")
+            resumed = next(s for s in samples[n_before + first_bad :] if s.quality == "good")
             # bumpless: the PI continues from its held output (the slave shut the valve while
             # it was down, so the level moved; the proportional kick is not applied at resume)
             assert abs(resumed.op_pct - held.op_pct) < 2.0
@@ -192,13 +192,30 @@ async def test_run_cli_against_the_slave_records_and_reports(tmp_path: Path) -> 
     """The README's first command line, end to end: plc-runtime run against the slave over TCP,
     a recording, and the study CLI computing the Table 7.9 metrics from that recording."""
     rec = tmp_path / "run.csv"
-    async with SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=1,
-                                        initial_level_cm=12.0)) as rig:
+    async with SimulatedRig(
+        SlaveConfig(port=0, clock=ClockSpec.parse("lockstep"), seed=1, initial_level_cm=12.0)
+    ) as rig:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "plc_runtime.cli", "run", "--modbus", f"127.0.0.1:{rig.port}",
-            "--clock", "lockstep", "--duration", "400", "--stiction", "kano:S=45,J=15",
-            "--compensator", "knocker:a=30,tau_s=3.3,period_s=6.67", "--record", str(rec),
-            "--json", stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+            sys.executable,
+            "-m",
+            "plc_runtime.cli",
+            "run",
+            "--modbus",
+            f"127.0.0.1:{rig.port}",
+            "--clock",
+            "lockstep",
+            "--duration",
+            "400",
+            "--stiction",
+            "kano:S=45,J=15",
+            "--compensator",
+            "knocker:a=30,tau_s=3.3,period_s=6.67",
+            "--record",
+            str(rec),
+            "--json",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
         out, err = await asyncio.wait_for(proc.communicate(), 120)
     assert proc.returncode == 0, err.decode()[-2000:]
     report = json.loads(out)
@@ -206,10 +223,17 @@ async def test_run_cli_against_the_slave_records_and_reports(tmp_path: Path) -> 
     assert report["state"]["compensator"]["name"] == "knocker"
     assert report["state"]["stiction"] == {"model": "kano", "params": {"S": 45.0, "J": 15.0}}
     assert report["kpi"]["samples"] == 1000
-    study = subprocess.run([sys.executable, "-m", "sim_rig.cli", "study", "--recording", str(rec),
-                            "--json"], capture_output=True, text=True, check=True)
+    study = subprocess.run(
+        [sys.executable, "-m", "sim_rig.cli", "study", "--recording", str(rec), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     metrics = json.loads(study.stdout)["metrics"]
     assert metrics["var"] == pytest.approx(report["kpi"]["var"], rel=1e-3)
-    bad = subprocess.run([sys.executable, "-m", "plc_runtime.cli", "run", "--stiction",
-                          "kano:S=45"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "plc_runtime.cli", "run", "--stiction", "kano:S=45"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "J: Field required" in bad.stderr

@@ -32,33 +32,44 @@ CLI = [sys.executable, "-m", "plc_runtime.cli"]
 
 
 def test_example_config_documents_every_default_and_loads() -> None:
-    assert EXAMPLE.read_text(encoding="utf-8") == render(), \
+    assert EXAMPLE.read_text(encoding="utf-8") == render(), (
         "regenerate: python -m plc_runtime.config_doc > deploy/config.example.toml"
+    )
     assert load_config(EXAMPLE) == ServiceConfig()
 
 
 def test_bad_config_lists_every_error(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text('[runtime]\nsetpoint_cm = 99\nbogus = 1\n[nope]\nx = 1\n[mqtt]\nport = "a"\n'
-                   '[runtime.stiction]\nname = "kano"\nparams = { S = 45 }\n', encoding="utf-8")
+    bad.write_text(
+        '[runtime]\nsetpoint_cm = 99\nbogus = 1\n[nope]\nx = 1\n[mqtt]\nport = "a"\n'
+        '[runtime.stiction]\nname = "kano"\nparams = { S = 45 }\n',
+        encoding="utf-8",
+    )
     with pytest.raises(ConfigError) as err:
         load_config(bad)
     text = "\n".join(err.value.errors)
-    for expected in ("runtime.setpoint_cm", "runtime.bogus: unknown key", "nope: unknown key",
-                     "mqtt.port"):
+    for expected in (
+        "runtime.setpoint_cm",
+        "runtime.bogus: unknown key",
+        "nope: unknown key",
+        "mqtt.port",
+    ):
         assert expected in text
     out = subprocess.run([*CLI, "check-config", str(bad)], capture_output=True, text=True)
     assert out.returncode == 1
     assert "4 error(s)" in out.stderr and "unknown key" in out.stderr
-    missing = subprocess.run([*CLI, "check-config", str(tmp_path / "none.toml")],
-                             capture_output=True, text=True)
+    missing = subprocess.run(
+        [*CLI, "check-config", str(tmp_path / "none.toml")], capture_output=True, text=True
+    )
     assert missing.returncode == 1 and "no such file" in missing.stderr
 
 
 def test_block_parameters_are_checked_when_the_config_is_read(tmp_path: Path) -> None:
     f = tmp_path / "c.toml"
-    f.write_text('[runtime]\nclock = "fast"\n[runtime.stiction]\nname = "kano"\n'
-                 'params = { S = 45 }\n', encoding="utf-8")
+    f.write_text(
+        '[runtime]\nclock = "fast"\n[runtime.stiction]\nname = "kano"\nparams = { S = 45 }\n',
+        encoding="utf-8",
+    )
     with pytest.raises(ConfigError) as err:
         load_config(f)
     assert "unknown clock" in str(err.value) and "J: Field required" in str(err.value)
@@ -66,18 +77,26 @@ def test_block_parameters_are_checked_when_the_config_is_read(tmp_path: Path) ->
 
 def test_env_overrides_and_check_config_prints_the_effective_config(tmp_path: Path) -> None:
     f = tmp_path / "c.toml"
-    f.write_text('[runtime]\nsetpoint_cm = 14.0\n[mqtt]\nenabled = true\npassword = "s3cret"\n',
-                 encoding="utf-8")
+    f.write_text(
+        '[runtime]\nsetpoint_cm = 14.0\n[mqtt]\nenabled = true\npassword = "s3cret"\n',
+        encoding="utf-8",
+    )
     env = {**os.environ, "TANKRIG_RUNTIME__SETPOINT_CM": "16.5", "TANKRIG_MODBUS__PORT": "6001"}
-    out = subprocess.run([*CLI, "check-config", str(f)], capture_output=True, text=True,
-                         env=env, check=True)
+    out = subprocess.run(
+        [*CLI, "check-config", str(f)], capture_output=True, text=True, env=env, check=True
+    )
     eff = json.loads(out.stdout)
     assert eff["runtime"]["setpoint_cm"] == 16.5  # env beats the file
     assert eff["modbus"]["port"] == 6001
     assert eff["mqtt"]["enabled"] is True
     assert eff["mqtt"]["password"] == "***"
-    assert eff["runtime"]["pi"] == {"kc": 4.0, "ti_s": 12.0, "sp_weight": 1.0, "out_min": 0.0,
-                                    "out_max": 100.0}
+    assert eff["runtime"]["pi"] == {
+        "kc": 4.0,
+        "ti_s": 12.0,
+        "sp_weight": 1.0,
+        "out_min": 0.0,
+        "out_max": 100.0,
+    }
 
 
 def test_systemd_units_verify(tmp_path: Path) -> None:
@@ -86,10 +105,12 @@ def test_systemd_units_verify(tmp_path: Path) -> None:
     venv_bin = Path(sys.executable).parent
     for unit in ("plc-runtime.service", "sim-rig.service"):
         text = (ROOT / "deploy" / unit).read_text(encoding="utf-8")
-        (tmp_path / unit).write_text(text.replace("/opt/tankrig/.venv/bin", str(venv_bin)),
-                                     encoding="utf-8")
-        out = subprocess.run(["systemd-analyze", "verify", str(tmp_path / unit)],
-                             capture_output=True, text=True)
+        (tmp_path / unit).write_text(
+            text.replace("/opt/tankrig/.venv/bin", str(venv_bin)), encoding="utf-8"
+        )
+        out = subprocess.run(
+            ["systemd-analyze", "verify", str(tmp_path / unit)], capture_output=True, text=True
+        )
         assert out.returncode == 0, out.stderr
         assert "Type=notify" in text or unit == "sim-rig.service"
 
@@ -123,12 +144,12 @@ class NotifySocket:
         self.sock.close()
 
 
-async def test_sd_notify_ready_and_watchdog_pets_stop_when_the_loop_stalls(tmp_path: Path
-                                                                           ) -> None:
+async def test_sd_notify_ready_and_watchdog_pets_stop_when_the_loop_stalls(tmp_path: Path) -> None:
     ns = NotifySocket(tmp_path / "notify")
     try:
-        async with SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse("scaled:5"),
-                                            watchdog_ms=0)) as rig:
+        async with SimulatedRig(
+            SlaveConfig(port=0, clock=ClockSpec.parse("scaled:5"), watchdog_ms=0)
+        ) as rig:
             notifier = Notifier({"NOTIFY_SOCKET": str(ns.path), "WATCHDOG_USEC": "200000"})
             config = ServiceConfig(runtime={"clock": "scaled:5"}, modbus={"port": rig.port})
             service = Service(config, notifier=notifier)
@@ -154,7 +175,8 @@ async def test_sd_notify_ready_and_watchdog_pets_stop_when_the_loop_stalls(tmp_p
     assert texts[0].startswith("READY=1\nSTATUS=scanning")
     pets = [t for t, m in ns.messages if m == "WATCHDOG=1"]
     assert len(pets) >= 10
-    during = [t for t in pets if stall["start"] < t < stall["end"]]
+    # (a pet sent by the same scan just before it stalled may be read a moment later)
+    during = [t for t in pets if stall["start"] + 0.05 < t < stall["end"]]
     assert during == []
     gaps = [b - a for a, b in itertools.pairwise(pets)]
     assert max(gaps) >= 0.75  # the pets stopped while the loop was stalled...
@@ -164,16 +186,25 @@ async def test_sd_notify_ready_and_watchdog_pets_stop_when_the_loop_stalls(tmp_p
 
 async def test_sigterm_drives_the_output_safe_flushes_and_goes_offline(tmp_path: Path) -> None:
     rec = tmp_path / "run.csv"
-    async with LocalBroker() as broker, SimulatedRig(SlaveConfig(
-            port=0, clock=ClockSpec.parse("realtime"), watchdog_ms=0)) as rig:
+    async with (
+        LocalBroker() as broker,
+        SimulatedRig(SlaveConfig(port=0, clock=ClockSpec.parse("realtime"), watchdog_ms=0)) as rig,
+    ):
         cfg = tmp_path / "service.toml"
         cfg.write_text(
-            f'[runtime]\nshutdown_output_pct = 0.0\n[modbus]\nport = {rig.port}\n'
+            f"[runtime]\nshutdown_output_pct = 0.0\n[modbus]\nport = {rig.port}\n"
             f'[mqtt]\nenabled = true\nport = {broker.port}\nrig_id = "svc"\n'
-            f'[recording]\npath = "{rec}"\n', encoding="utf-8")
+            f'[recording]\npath = "{rec}"\n',
+            encoding="utf-8",
+        )
         proc = await asyncio.create_subprocess_exec(
-            *CLI, "run", "--config", str(cfg), stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.PIPE)
+            *CLI,
+            "run",
+            "--config",
+            str(cfg),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
         async with aiomqtt.Client("127.0.0.1", broker.port) as client:
             await client.subscribe("tankrig/svc/status", qos=1)
             async with asyncio.timeout(20):
@@ -204,10 +235,16 @@ async def test_sigterm_drives_the_output_safe_flushes_and_goes_offline(tmp_path:
 
 
 def test_demo_runs_end_to_end_in_quick_mode(tmp_path: Path) -> None:
-    out = subprocess.run([*CLI, "demo", "--quick", "--out", str(tmp_path), "--hmi-port", "0"],
-                         capture_output=True, text=True, timeout=240)
+    out = subprocess.run(
+        [*CLI, "demo", "--quick", "--out", str(tmp_path), "--hmi-port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
-    table = [ln for ln in out.stdout.splitlines() if ln.startswith("| ") and "compensator" not in ln]
+    table = [
+        ln for ln in out.stdout.splitlines() if ln.startswith("| ") and "compensator" not in ln
+    ]
     names = [ln.split("|")[1].strip() for ln in table]
     assert names == ["none", "knocker", "dither", "cr", "backlash_inverse", "lms_fir", "de_fir"]
     var_pct = [float(ln.split("|")[3]) for ln in table[1:]]

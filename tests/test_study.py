@@ -170,10 +170,30 @@ def test_setpoint_change_is_tracked_with_de_fir(new_sp: float) -> None:
 def test_study_cli_json_and_plot(tmp_path: Path) -> None:
     png = tmp_path / "k.png"
     out = subprocess.run(
-        [sys.executable, "-m", "sim_rig.cli", "study", "--scenario", "kano/undershoot",
-         "--compensator", "knocker", "--param", "a=30", "--param", "tau_s=3.3",
-         "--param", "period_s=6.67", "--settle-s", "1500", "--json", "--plot", str(png)],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            "-m",
+            "sim_rig.cli",
+            "study",
+            "--scenario",
+            "kano/undershoot",
+            "--compensator",
+            "knocker",
+            "--param",
+            "a=30",
+            "--param",
+            "tau_s=3.3",
+            "--param",
+            "period_s=6.67",
+            "--settle-s",
+            "1500",
+            "--json",
+            "--plot",
+            str(png),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     data = json.loads(out.stdout)
     assert set(data["table_7_9"]) == {"ISE%", "max_e%", "Var%", "E%", "SA"}
@@ -183,9 +203,22 @@ def test_study_cli_json_and_plot(tmp_path: Path) -> None:
 
 def test_study_cli_rejects_bad_parameters() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "sim_rig.cli", "study", "--compensator", "knocker",
-         "--param", "a=30", "--param", "tau_s=9", "--param", "period_s=5"],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "sim_rig.cli",
+            "study",
+            "--compensator",
+            "knocker",
+            "--param",
+            "a=30",
+            "--param",
+            "tau_s=9",
+            "--param",
+            "period_s=5",
+        ],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 2
     assert "tau_s must be shorter than period_s" in out.stderr

@@ -101,8 +101,15 @@ class KanoRun:
 # candidates, 88 000 scans, ~50 s here; the 3 best are verified over 1000 scans before one is
 # applied (without that, seed 0 applied weights a lucky window flattered: 93.7 %).
 KANO_CONFIG = TuningConfig(
-    population=20, generations=10, F=0.5, CR=0.5, seed=0, window_scans=300, settle_scans=100,
-    baseline_scans=0, verify_scans=1000,
+    population=20,
+    generations=10,
+    F=0.5,
+    CR=0.5,
+    seed=0,
+    window_scans=300,
+    settle_scans=100,
+    baseline_scans=0,
+    verify_scans=1000,
 )
 
 
@@ -134,7 +141,9 @@ async def test_online_de_fir_on_kano_undershoot_beats_the_thesis(
     assert out.status == "done", out.reason
     assert out.evaluations == out.total_evaluations == 20 * 11
     assert [(r.generation, r.candidate) for r in out.history[:22]] == [
-        *((0, i) for i in range(20)), (1, 0), (1, 1)
+        *((0, i) for i in range(20)),
+        (1, 0),
+        (1, 1),
     ]
     gen_best = out.generation_best
     assert len(gen_best) == 11 and gen_best == sorted(gen_best, reverse=True)
@@ -144,10 +153,12 @@ async def test_online_de_fir_on_kano_undershoot_beats_the_thesis(
     assert out.verification is not None
     assert out.verification["var"] == pytest.approx(kano.after["var"], rel=1e-12)
     var_pct = 100.0 * (1.0 - kano.after["var"] / kano.before["var"])
-    print(f"\nKano undershoot, online DE-FIR: var {kano.before['var']:.3f} -> "
-          f"{kano.after['var']:.4f} cm² (Var% {var_pct:.2f}; thesis {THESIS_DE_FIR_VAR_PCT:.2f})"
-          f", best {out.best_params}, {sum(r.failed for r in out.history)} failed candidates, "
-          f"{out.sim_s:.0f} s simulated in {out.wall_s:.1f} s")
+    print(
+        f"\nKano undershoot, online DE-FIR: var {kano.before['var']:.3f} -> "
+        f"{kano.after['var']:.4f} cm² (Var% {var_pct:.2f}; thesis {THESIS_DE_FIR_VAR_PCT:.2f})"
+        f", best {out.best_params}, {sum(r.failed for r in out.history)} failed candidates, "
+        f"{out.sim_s:.0f} s simulated in {out.wall_s:.1f} s"
+    )
     assert kano.before["var"] > 5.0  # there was a limit cycle to remove
     assert var_pct >= THESIS_DE_FIR_VAR_PCT
     # every candidate that left the envelope was rolled back on the next scan
@@ -189,8 +200,10 @@ async def test_a_setpoint_change_after_tuning_is_tracked(kano: KanoRun) -> None:
 
 @pytest.mark.parametrize(
     ("envelope", "key"),
-    [({"max_error_cm": 1.0}, "SP - PV"),
-     ({"max_stem_travel_pct": 60.0, "max_error_cm": 5.0}, "stem travel")],
+    [
+        ({"max_error_cm": 1.0}, "SP - PV"),
+        ({"max_stem_travel_pct": 60.0, "max_error_cm": 5.0}, "stem travel"),
+    ],
     ids=["error", "stem_travel"],
 )
 async def test_an_unsafe_candidate_is_aborted_and_rolled_back(
@@ -206,8 +219,15 @@ async def test_an_unsafe_candidate_is_aborted_and_rolled_back(
         pv_at_scan[sample.scan] = sample.pv_cm
 
     cfg = TuningConfig(
-        weight_bounds=(-20.0, 20.0), population=6, generations=1, seed=2, window_scans=100,
-        settle_scans=40, baseline_scans=100, verify_scans=100, **envelope,
+        weight_bounds=(-20.0, 20.0),
+        population=6,
+        generations=1,
+        seed=2,
+        window_scans=100,
+        settle_scans=40,
+        baseline_scans=100,
+        verify_scans=100,
+        **envelope,
     )
     async with rig_and_controller(
         "lockstep", start_level=None, on_scan=watch, compensator=INCUMBENT
@@ -229,11 +249,16 @@ async def test_an_unsafe_candidate_is_aborted_and_rolled_back(
         # the rollback is in place on the very next scan: the best candidate so far, or the
         # compensator that was active before tuning when there is none yet
         assert r.restored_at_scan == r.ended_at_scan + 1
-        earlier = [h for h in out.history
-                   if not h.failed and h.ended_at_scan is not None
-                   and h.ended_at_scan < r.ended_at_scan]
-        expected = (BlockSpec(name="de_fir", params=min(earlier, key=lambda h: h.score).params)
-                    if earlier else INCUMBENT)
+        earlier = [
+            h
+            for h in out.history
+            if not h.failed and h.ended_at_scan is not None and h.ended_at_scan < r.ended_at_scan
+        ]
+        expected = (
+            BlockSpec(name="de_fir", params=min(earlier, key=lambda h: h.score).params)
+            if earlier
+            else INCUMBENT
+        )
         assert spec_at_scan[r.ended_at_scan] == BlockSpec(name="de_fir", params=r.params)
         assert spec_at_scan[r.restored_at_scan] == expected
         # the next candidate starts only once the loop has settled back inside the envelope
@@ -266,10 +291,18 @@ async def test_a_loop_outside_the_envelope_is_not_tuned() -> None:
 async def test_cancel_restores_the_previous_compensator() -> None:
     reports: list[TuningProgress] = []
     previous: list[int] = []
-    cfg = TuningConfig(population=5, generations=5, window_scans=100, settle_scans=50,
-                       baseline_scans=50, weight_bounds=(-1.0, 3.0))
+    cfg = TuningConfig(
+        population=5,
+        generations=5,
+        window_scans=100,
+        settle_scans=50,
+        baseline_scans=50,
+        weight_bounds=(-1.0, 3.0),
+    )
     async with rig_and_controller(
-        "lockstep", start_level=None, compensator=INCUMBENT,
+        "lockstep",
+        start_level=None,
+        compensator=INCUMBENT,
         on_scan=lambda s: previous.append(s.scan),
     ) as (_rig, c, _io):
         await c.run(200)
@@ -280,8 +313,11 @@ async def test_cancel_restores_the_previous_compensator() -> None:
         listeners = getattr(c, "listeners", None)
         if isinstance(listeners, list):
             listeners.append(lambda s: later.append(s.scan))
-        while not (len(tuner.history) >= 2 and tuner.history[1].installed_at_scan is not None
-                   and c.scan_count - tuner.history[1].installed_at_scan > 30):
+        while not (
+            len(tuner.history) >= 2
+            and tuner.history[1].installed_at_scan is not None
+            and c.scan_count - tuner.history[1].installed_at_scan > 30
+        ):
             await tuner.wait_scannable()
             await c.run(1)
         assert c.compensator_spec == BlockSpec(name="de_fir", params=tuner.history[1].params)
@@ -305,11 +341,19 @@ async def test_cancel_restores_the_previous_compensator() -> None:
 
 
 async def test_a_compensator_change_from_outside_stops_tuning_and_is_kept() -> None:
-    cfg = TuningConfig(population=5, generations=2, window_scans=100, settle_scans=50,
-                       baseline_scans=50, weight_bounds=(0.0, 2.0))
+    cfg = TuningConfig(
+        population=5,
+        generations=2,
+        window_scans=100,
+        settle_scans=50,
+        baseline_scans=50,
+        weight_bounds=(0.0, 2.0),
+    )
     operator = BlockSpec(name="knocker", params={"a": 1.0, "tau_s": 1.0, "period_s": 5.0})
     async with rig_and_controller("lockstep", start_level=None, compensator=INCUMBENT) as (
-        _rig, c, _io
+        _rig,
+        c,
+        _io,
     ):
         await c.run(100)
         tuner = OnlineTuner(c, cfg)
@@ -333,8 +377,15 @@ async def test_tuning_while_the_controller_scans_on_its_own_clock() -> None:
     (4 ms wall per scan): the scan schedule keeps its slots while the optimiser thread works.
     (Overruns are not asserted: this VM stalls for 15-70 ms every ~0.5 s with or without a
     tuner, see shared/limits.md.)"""
-    cfg = TuningConfig(population=5, generations=1, window_scans=30, settle_scans=10,
-                       baseline_scans=30, verify_scans=30, weight_bounds=(0.0, 1.0))
+    cfg = TuningConfig(
+        population=5,
+        generations=1,
+        window_scans=30,
+        settle_scans=10,
+        baseline_scans=30,
+        verify_scans=30,
+        weight_bounds=(0.0, 1.0),
+    )
     async with rig_and_controller("scaled:50", start_level=None) as (_rig, c, _io):
         task = asyncio.create_task(c.run())
         try:

@@ -35,7 +35,13 @@ STICTION_MODELS: dict[str, type[StictionModel]] = {
 COMPENSATORS: dict[str, type[Compensator]] = {
     cls.name: cls
     for cls in (
-        NoCompensator, Knocker, Dither, ConstantReinforcement, BacklashInverse, LMSFIR, DEFIR
+        NoCompensator,
+        Knocker,
+        Dither,
+        ConstantReinforcement,
+        BacklashInverse,
+        LMSFIR,
+        DEFIR,
     )
 }
 

@@ -161,13 +161,15 @@ class DirectionDetector:
     ``u`` is low-passed (first order, time constant ``filter_tau_s``; 0 = no filter). With
     ``hysteresis`` h > 0 the direction latches: it becomes +1 once the filtered signal rises h above
     its lowest value since the last reversal, -1 once it falls h below its highest, and otherwise
-    keeps its value (0 until the first such move). With h = 0 it is the raw ``sign(du_f)``, zero when
+    keeps its value (0 until the first such move). With h = 0 it is the raw ``sign(du_f)``,
+    zero when
     the signal is constant (the published laws).
     """
 
     def __init__(self, dt: float, filter_tau_s: Array, hysteresis: Array) -> None:
-        self.alpha = np.where(filter_tau_s > 0, 1.0 - np.exp(-dt / np.maximum(filter_tau_s, 1e-12)),
-                              1.0)
+        self.alpha = np.where(
+            filter_tau_s > 0, 1.0 - np.exp(-dt / np.maximum(filter_tau_s, 1e-12)), 1.0
+        )
         self.h = hysteresis
         self.latched = hysteresis > 0
 
@@ -181,8 +183,11 @@ class DirectionDetector:
         self.u_f = np.where(self.alpha >= 1.0, u, prev + self.alpha * (u - prev))
         raw = np.sign(self.u_f - prev)
         d = self.direction
-        ext = np.where(d > 0, np.maximum(self.extreme, self.u_f),
-                       np.where(d < 0, np.minimum(self.extreme, self.u_f), self.extreme))
+        ext = np.where(
+            d > 0,
+            np.maximum(self.extreme, self.u_f),
+            np.where(d < 0, np.minimum(self.extreme, self.u_f), self.extreme),
+        )
         up = (d <= 0) & (self.u_f - ext > self.h)
         down = (d >= 0) & (ext - self.u_f > self.h)
         latched_d = np.where(up, 1.0, np.where(down, -1.0, d))
@@ -239,7 +244,8 @@ class BacklashInverse(Compensator):
     ``v = u_d/m + d+`` while the command rises, ``u_d/m + d-`` while it falls, ``v`` held while the
     direction is undetermined. The direction comes from :class:`DirectionDetector` (default, as for
     CR, a 2 s filter and 2 % hysteresis) since every sign flip would otherwise be a step of
-    d+ - d- (with 0.5 % and no filter it strokes the valve every few scans at 0.04 cm PV noise). The thesis
+    d+ - d- (with 0.5 % and no filter it strokes the valve every few scans at 0.04 cm PV noise).
+    The thesis
     (Ch. 4) uses d± = ±S/2; its Ch. 7 rig uses d+ = fs (Table 7.6): both are just parameter values.
     """
 
@@ -260,8 +266,9 @@ class BacklashInverse(Compensator):
     def _step(self, u: Array, e: Array) -> Array:
         d = self.detector.update(u)
         base = u / self.p["slope"]
-        self.v = np.where(d > 0, base + self.p["d_plus"],
-                          np.where(d < 0, base + self.d_minus, self.v))
+        self.v = np.where(
+            d > 0, base + self.p["d_plus"], np.where(d < 0, base + self.d_minus, self.v)
+        )
         return self.v
 
     def steady_input(self, v: Array) -> Array:
@@ -288,7 +295,9 @@ class _FIRBase(Compensator):
 
 class DEFIRParams(BlockParams):
     weights: tuple[float, ...] = Field(
-        (1.0, 0.0, 0.0, 0.0), min_length=1, max_length=32,
+        (1.0, 0.0, 0.0, 0.0),
+        min_length=1,
+        max_length=32,
         description="FIR taps w1..wL applied to u_c[k], u_c[k-1], ... (tuned by DE)",
     )
 
@@ -314,7 +323,9 @@ class DEFIR(_FIRBase):
         w = np.asarray(weights, dtype=np.float64)
         if w.ndim == 2:
             if w.shape[0] != batch:
-                raise BlockParamError(f"de_fir: weights of shape {w.shape} do not match batch {batch}")
+                raise BlockParamError(
+                    f"de_fir: weights of shape {w.shape} do not match batch {batch}"
+                )
             for row in w:
                 batch_params(DEFIRParams, 1, {"weights": tuple(row.tolist())})
             self.w = w.copy()
@@ -336,7 +347,9 @@ class LMSFIRParams(BlockParams):
     leakage: float = Field(1e-3, ge=0.0, lt=1.0, description="leak towards the initial weights")
     w_max: float = Field(10.0, gt=0.0, le=100.0, description="weight bound |w_i| <= w_max")
     mean_tau_s: float = Field(
-        100.0, ge=0.0, le=1e5,
+        100.0,
+        ge=0.0,
+        le=1e5,
         description="time constant of the operating-point estimate, s (0: raw thesis form)",
     )
 

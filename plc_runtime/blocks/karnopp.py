@@ -40,13 +40,29 @@ class KarnoppValve:
 KARNOPP_SETS: dict[str, KarnoppValve] = {
     # Kayihan & Doyle (2000), the SI values used by Choudhury et al. (2005); 3-15 psi signal.
     "kayihan_doyle_2000": KarnoppValve(
-        m=1.36, k=52538.0, Sa=0.0645, Fs=1708.0, Fc=1423.0, Fv=612.9, vs=2.54e-4,
-        Fi=0.0645 * 20684.0, P_min=20684.0, P_max=103421.0,
+        m=1.36,
+        k=52538.0,
+        Sa=0.0645,
+        Fs=1708.0,
+        Fc=1423.0,
+        Fv=612.9,
+        vs=2.54e-4,
+        Fi=0.0645 * 20684.0,
+        P_min=20684.0,
+        P_max=103421.0,
     ),
     # Marques (2020) code defaults, USP laboratory valve.
     "marques_2020": KarnoppValve(
-        m=1.6, k=210490.0, Sa=0.0445, Fs=780.0, Fc=700.0, Fv=125000.0, vs=5e-4,
-        Fi=2550.0, P_min=41368.0, P_max=180000.0,
+        m=1.6,
+        k=210490.0,
+        Sa=0.0445,
+        Fs=780.0,
+        Fc=700.0,
+        Fv=125000.0,
+        vs=5e-4,
+        Fi=2550.0,
+        P_min=41368.0,
+        P_max=180000.0,
     ),
 }
 

@@ -25,7 +25,7 @@ class BlockParams(BaseModel):
 
 
 class BlockParamError(ValueError):
-    """Raised for an unknown block name or invalid parameters; the message lists what is accepted."""
+    """An unknown block name or invalid parameters; the message lists what is accepted."""
 
 
 def describe_fields(model: type[BlockParams]) -> str:

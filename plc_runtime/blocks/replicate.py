@@ -42,7 +42,7 @@ def _take_object(obj: T, batch: int, idx: NDArray[np.intp]) -> T:
 
 
 def take(block: T, idx: NDArray[np.intp] | list[int]) -> T:
-    """A copy of ``block`` (anything with a ``batch`` attribute) restricted/replicated to ``idx``."""
+    """A copy of ``block`` (anything with ``batch``) restricted or replicated to ``idx``."""
     index = np.asarray(idx, dtype=np.intp)
     batch = int(block.batch)  # type: ignore[attr-defined]
     if index.ndim != 1 or (index.size and (index.min() < 0 or index.max() >= batch)):

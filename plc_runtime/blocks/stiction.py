@@ -3,12 +3,14 @@
 All models follow ``shared/stiction-algorithms.md`` branch by branch and run at the scan rate
 (never sub-stepped: they are sample-rate dependent by construction). Conventions shared by all:
 
-* ``S`` (dead band + stick band) is on the input axis, ``J`` (slip jump) on the output axis, both in %
+* ``S`` (dead band + stick band) is on the input axis, ``J`` (slip jump) on the output axis,
+  both in %
   of valve span; the He-type models use ``fs = (S+J)/2`` and ``fd = (S-J)/2`` instead.
 * The input is clamped to 0-100 % before differencing (part of Kano's flowchart).
 * The internal position state is kept unclamped; only the reported position is clamped to 0-100 %.
 * ``eps`` (default 0, the papers compare exactly) treats |du| <= eps as "input constant".
-* ``saturate_to_bound`` (default True; ``shared/rig-study.md`` section 4j): when the clamped input sits
+* ``saturate_to_bound`` (default True; ``shared/rig-study.md`` section 4j): when the clamped
+  input sits
   at 0 % (or 100 %), the stem is driven to that bound and comes to rest there, moving in that
   direction; a later move away from the bound is a reversal (costs S). With False the published
   recursion is applied unchanged and the valve may stay stuck off its seat with the input at 0 %.
@@ -107,10 +109,11 @@ class KanoParams(StictionParamsBase):
     S: float = Field(..., ge=0.0, le=100.0, description="dead band + stick band, % of span")
     J: float = Field(..., ge=0.0, le=100.0, description="slip jump, % of span")
     d0: Literal[-1, 1] = Field(
-        -1, description="direction of the last motion before reset; with the published initial "
+        -1,
+        description="direction of the last motion before reset; with the published initial "
         "stem y0 = u0 - d0*(S-J)/2 the first opening move is a reversal (costs S) and the first "
         "closing move costs J; with the stem at y0 = u0 (default) both break-aways lie (S+J)/2 "
-        "from it"
+        "from it",
     )
 
 
@@ -172,8 +175,10 @@ class HeParams(StictionParamsBase):
     @model_validator(mode="after")
     def _bands(self) -> HeParams:
         if abs(self.fd) > self.fs:
-            raise ValueError(f"|fd| must not exceed fs (S = fs+fd and J = fs-fd must be >= 0), "
-                             f"got fs={self.fs}, fd={self.fd}")
+            raise ValueError(
+                f"|fd| must not exceed fs (S = fs+fd and J = fs-fd must be >= 0), "
+                f"got fs={self.fs}, fd={self.fd}"
+            )
         if abs(self.ur0) > self.fs:
             raise ValueError(f"|ur0| must not exceed fs, got ur0={self.ur0}")
         return self

@@ -26,8 +26,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--broker", default="127.0.0.1:1883", metavar="HOST:PORT")
     p.add_argument("--rig-id", default="rig1")
     p.add_argument("--base-topic", default="tankrig")
-    p.add_argument("--username", default=os.environ.get("TANKRIG_MQTT_USERNAME"),
-                   help="MQTT (and HMI) user; default $TANKRIG_MQTT_USERNAME")
+    p.add_argument(
+        "--username",
+        default=os.environ.get("TANKRIG_MQTT_USERNAME"),
+        help="MQTT (and HMI) user; default $TANKRIG_MQTT_USERNAME",
+    )
     p.add_argument("--recordings-dir", type=Path, default=Path("recordings"))
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
@@ -37,10 +40,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 async def _serve(args: argparse.Namespace) -> None:
     host, _, port = args.broker.rpartition(":")
-    config = MqttConfig(host=host or "127.0.0.1", port=int(port), rig_id=args.rig_id,
-                        base_topic=args.base_topic, username=args.username,
-                        password=os.environ.get("TANKRIG_MQTT_PASSWORD"),
-                        recordings_dir=args.recordings_dir)
+    config = MqttConfig(
+        host=host or "127.0.0.1",
+        port=int(port),
+        rig_id=args.rig_id,
+        base_topic=args.base_topic,
+        username=args.username,
+        password=os.environ.get("TANKRIG_MQTT_PASSWORD"),
+        recordings_dir=args.recordings_dir,
+    )
     server = HmiServer(config, args.host, args.port)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

@@ -72,25 +72,55 @@ STATIC_TYPES = {
     "style.css": "text/css; charset=utf-8",
     "favicon.svg": "image/svg+xml",
 }
-DOWNLOAD_TYPES = {".csv": "text/csv; charset=utf-8", ".json": "application/json",
-                  ".png": "image/png", ".txt": "text/plain; charset=utf-8"}
+DOWNLOAD_TYPES = {
+    ".csv": "text/csv; charset=utf-8",
+    ".json": "application/json",
+    ".png": "image/png",
+    ".txt": "text/plain; charset=utf-8",
+}
 SECURITY_HEADERS = {
     "Cache-Control": "no-store",
     "X-Content-Type-Options": "nosniff",
     "Referrer-Policy": "no-referrer",
     "X-Frame-Options": "DENY",
     "Content-Security-Policy": "default-src 'self'; img-src 'self' data:; "
-                               "frame-ancestors 'none'; base-uri 'none'; form-action 'none'",
+    "frame-ancestors 'none'; base-uri 'none'; form-action 'none'",
 }
-REASONS = {200: "OK", 204: "No Content", 400: "Bad Request", 401: "Unauthorized",
-           403: "Forbidden", 404: "Not Found", 405: "Method Not Allowed",
-           411: "Length Required", 413: "Content Too Large", 415: "Unsupported Media Type",
-           421: "Misdirected Request", 431: "Request Header Fields Too Large",
-           500: "Internal Server Error", 503: "Service Unavailable", 504: "Gateway Timeout"}
-SUBSCRIPTIONS = (("state", 1), ("status", 1), ("schema", 1), ("telemetry", 0), ("kpi", 0),
-                 ("health", 0), ("tune/progress", 0), ("tune/result", 1))
-TREND_KEYS = (("t", "t_s"), ("sp", "sp_cm"), ("pv", "pv_cm"), ("op", "op_pct"),
-              ("cmd", "command_pct"), ("stem", "stem_pct"))
+REASONS = {
+    200: "OK",
+    204: "No Content",
+    400: "Bad Request",
+    401: "Unauthorized",
+    403: "Forbidden",
+    404: "Not Found",
+    405: "Method Not Allowed",
+    411: "Length Required",
+    413: "Content Too Large",
+    415: "Unsupported Media Type",
+    421: "Misdirected Request",
+    431: "Request Header Fields Too Large",
+    500: "Internal Server Error",
+    503: "Service Unavailable",
+    504: "Gateway Timeout",
+}
+SUBSCRIPTIONS = (
+    ("state", 1),
+    ("status", 1),
+    ("schema", 1),
+    ("telemetry", 0),
+    ("kpi", 0),
+    ("health", 0),
+    ("tune/progress", 0),
+    ("tune/result", 1),
+)
+TREND_KEYS = (
+    ("t", "t_s"),
+    ("sp", "sp_cm"),
+    ("pv", "pv_cm"),
+    ("op", "op_pct"),
+    ("cmd", "command_pct"),
+    ("stem", "stem_pct"),
+)
 
 
 def _dumps(obj: Any) -> str:
@@ -150,7 +180,8 @@ class HttpError(Exception):
 @dataclass(eq=False)
 class _SseClient:
     queue: asyncio.Queue[bytes | None] = field(
-        default_factory=lambda: asyncio.Queue(maxsize=SSE_QUEUE))
+        default_factory=lambda: asyncio.Queue(maxsize=SSE_QUEUE)
+    )
     overflowed: bool = False
 
     def push(self, data: bytes) -> None:
@@ -180,9 +211,16 @@ class HmiServer:
     ``allowed_hosts``: the ``Host`` names served; default: loopback names when bound to a
     loopback address, anything otherwise (use MQTT authentication when you bind wider)."""
 
-    def __init__(self, mqtt_config: MqttConfig, host: str = "127.0.0.1", port: int = 8080, *,
-                 allowed_hosts: Iterable[str] | None = None, history: int = 10_000,
-                 command_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        mqtt_config: MqttConfig,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        *,
+        allowed_hosts: Iterable[str] | None = None,
+        history: int = 10_000,
+        command_timeout_s: float = 10.0,
+    ) -> None:
         self.config = mqtt_config
         self.host = host
         self.port = port
@@ -231,13 +269,17 @@ class HmiServer:
     async def start(self) -> None:
         """Load the page, bind the HTTP port and start the MQTT client (it reconnects alone)."""
         files = resources.files(__package__ or "plc_runtime.hmi").joinpath("static")
-        self._static = {name: files.joinpath(name).read_bytes() for name in STATIC_TYPES
-                        if files.joinpath(name).is_file()}
+        self._static = {
+            name: files.joinpath(name).read_bytes()
+            for name in STATIC_TYPES
+            if files.joinpath(name).is_file()
+        }
         if "index.html" not in self._static:
             raise RuntimeError("HMI static files are missing (package data not installed?)")
         self._stopping = False
-        self._server = await asyncio.start_server(self._on_connection, self.host, self.port,
-                                                  limit=MAX_HEAD_BYTES)
+        self._server = await asyncio.start_server(
+            self._on_connection, self.host, self.port, limit=MAX_HEAD_BYTES
+        )
         self.port = int(self._server.sockets[0].getsockname()[1])
         self._mqtt_task = asyncio.create_task(self._mqtt_loop())
         log.info("HMI listening", url=self.url, auth=self.auth_required)
@@ -278,12 +320,18 @@ class HmiServer:
         c = self.config
         # the HMI needs no MQTT 5 feature (replies come back on the body's reply_to), so "auto"
         # uses 3.1.1, which both mosquitto and the embedded amqtt broker speak
-        protocol = aiomqtt.ProtocolVersion.V5 if c.protocol == "5" else \
-            aiomqtt.ProtocolVersion.V311
+        protocol = aiomqtt.ProtocolVersion.V5 if c.protocol == "5" else aiomqtt.ProtocolVersion.V311
         return aiomqtt.Client(
-            c.host, c.port, username=c.username, password=c.password, protocol=protocol,
-            tls_context=_tls_context(c), keepalive=c.keepalive_s, timeout=5.0,
-            identifier=f"tankrig-hmi-{c.rig_id}-{self.session}")
+            c.host,
+            c.port,
+            username=c.username,
+            password=c.password,
+            protocol=protocol,
+            tls_context=_tls_context(c),
+            keepalive=c.keepalive_s,
+            timeout=5.0,
+            identifier=f"tankrig-hmi-{c.rig_id}-{self.session}",
+        )
 
     async def _mqtt_loop(self) -> None:
         delay = self.config.reconnect_min_s
@@ -305,8 +353,7 @@ class HmiServer:
                         except Exception:  # a strange message must not stop the HMI
                             log.exception("HMI: message not handled", topic=str(message.topic))
             except aiomqtt.MqttError as exc:
-                log.warning("HMI: MQTT connection lost", error=str(exc),
-                            retry_in_s=round(delay, 2))
+                log.warning("HMI: MQTT connection lost", error=str(exc), retry_in_s=round(delay, 2))
             finally:
                 if self._client is not None:
                     self._broadcast("link", {"broker": False})
@@ -317,7 +364,7 @@ class HmiServer:
 
     def _on_message(self, message: aiomqtt.Message) -> None:
         topic = str(message.topic)
-        sub = topic[len(self.prefix) + 1:]
+        sub = topic[len(self.prefix) + 1 :]
         raw = message.payload
         data = raw if isinstance(raw, bytes | bytearray) else str(raw).encode()
         try:
@@ -355,9 +402,12 @@ class HmiServer:
     def _add_telemetry(self, doc: dict[str, Any]) -> None:
         last = self.telemetry[-1] if self.telemetry else None
         t = doc.get("t_s")
-        if last is not None and isinstance(t, int | float) and isinstance(last.get("t_s"),
-                                                                         int | float) \
-                and t < last["t_s"]:
+        if (
+            last is not None
+            and isinstance(t, int | float)
+            and isinstance(last.get("t_s"), int | float)
+            and t < last["t_s"]
+        ):
             self.telemetry.clear()  # the controller restarted: its clock began again
         self.telemetry.append(doc)
 
@@ -386,14 +436,24 @@ class HmiServer:
         key = _dumps({"c": name, "s": doc.get("stiction")})
         scan, window = doc.get("scan"), doc.get("window")
         samples = kpi.get("samples", window)
-        clean = (self._block_key(doc) == self._config_key and isinstance(scan, int)
-                 and isinstance(samples, int | float)
-                 and scan - samples >= self._config_since_scan)
+        clean = (
+            self._block_key(doc) == self._config_key
+            and isinstance(scan, int)
+            and isinstance(samples, int | float)
+            and scan - samples >= self._config_since_scan
+        )
         old = self.kpi_rows.get(key)
         if old is not None and old["clean"] and not clean:
             return None  # keep the last clean window of that compensator
-        row = {"key": key, "compensator": doc.get("compensator"), "stiction": doc.get("stiction"),
-               "kpi": kpi, "scan": scan, "window": window, "clean": clean}
+        row = {
+            "key": key,
+            "compensator": doc.get("compensator"),
+            "stiction": doc.get("stiction"),
+            "kpi": kpi,
+            "scan": scan,
+            "window": window,
+            "clean": clean,
+        }
         self.kpi_rows[key] = row
         self.kpi_rows.move_to_end(key)
         while len(self.kpi_rows) > KPI_ROWS:
@@ -416,13 +476,18 @@ class HmiServer:
                 v = s.get(src)
                 trend[k].append(round(v, 4) if isinstance(v, float) else v)
         return {
-            "rig_id": self.config.rig_id, "prefix": self.prefix,
-            "link": {"broker": self.connected.is_set()}, "auth": self.auth_required,
-            "status": self.latest.get("status"), "state": self.latest.get("state"),
+            "rig_id": self.config.rig_id,
+            "prefix": self.prefix,
+            "link": {"broker": self.connected.is_set()},
+            "auth": self.auth_required,
+            "status": self.latest.get("status"),
+            "state": self.latest.get("state"),
             "schema": self.latest.get("schema") or schema(),
             "schema_source": "mqtt" if "schema" in self.latest else "local",
-            "tuning_schema": self._tuning_schema, "health": self.latest.get("health"),
-            "telemetry": self.telemetry[-1] if self.telemetry else None, "trend": trend,
+            "tuning_schema": self._tuning_schema,
+            "health": self.latest.get("health"),
+            "telemetry": self.telemetry[-1] if self.telemetry else None,
+            "trend": trend,
             "kpi_rows": list(self.kpi_rows.values()),
             "tune": {"events": list(self.tune_events), "result": self.latest.get("tune/result")},
         }
@@ -436,12 +501,18 @@ class HmiServer:
         except (UnicodeDecodeError, ValueError) as exc:
             return 400, {"id": None, "ok": False, "reason": f"malformed JSON: {exc}"}
         if not isinstance(doc, dict):
-            return 400, {"id": None, "ok": False,
-                         "reason": "the body must be a JSON object with an 'id'"}
+            return 400, {
+                "id": None,
+                "ok": False,
+                "reason": "the body must be a JSON object with an 'id'",
+            }
         client = self._client
         if client is None:
-            return 503, {"id": doc.get("id"), "ok": False,
-                         "reason": "the HMI is not connected to the MQTT broker"}
+            return 503, {
+                "id": doc.get("id"),
+                "ok": False,
+                "reason": "the HMI is not connected to the MQTT broker",
+            }
         self._counter += 1
         topic = f"{self.reply_prefix}/{self._counter}"
         doc["reply_to"] = topic
@@ -453,26 +524,39 @@ class HmiServer:
         except aiomqtt.MqttError as exc:
             return 503, {"id": doc.get("id"), "ok": False, "reason": f"MQTT: {exc}"}
         except TimeoutError:
-            return 504, {"id": doc.get("id"), "ok": False, "reason":
-                         f"no reply from the controller within {self.command_timeout_s:g} s "
-                         "(is it running?)"}
+            return 504, {
+                "id": doc.get("id"),
+                "ok": False,
+                "reason": f"no reply from the controller within {self.command_timeout_s:g} s "
+                "(is it running?)",
+            }
         finally:
             self._pending.pop(topic, None)
-        log.info("HMI command", command=name, id=doc.get("id"), ok=reply.get("ok"),
-                 reason=reply.get("reason"))
+        log.info(
+            "HMI command",
+            command=name,
+            id=doc.get("id"),
+            ok=reply.get("ok"),
+            reason=reply.get("reason"),
+        )
         return 200, reply
 
     # ----------------------------------------------------------------- HTTP side
 
-    async def _on_connection(self, reader: asyncio.StreamReader,
-                             writer: asyncio.StreamWriter) -> None:
+    async def _on_connection(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
         task = asyncio.current_task()
         if task is not None:
             self._connections.add(task)
         try:
             if len(self._connections) > MAX_CONNECTIONS:
-                await self._respond(writer, 503, _dumps({"ok": False, "reason": "busy"}).encode(),
-                                    "application/json")
+                await self._respond(
+                    writer,
+                    503,
+                    _dumps({"ok": False, "reason": "busy"}).encode(),
+                    "application/json",
+                )
                 return
             try:
                 request = await self._read_request(reader)
@@ -559,8 +643,9 @@ class HmiServer:
         if scheme.lower() != "basic":
             raise HttpError(401, "authentication required", challenge)
         try:
-            user, sep, password = base64.b64decode(token.strip(), validate=True)\
-                .decode("utf-8").partition(":")
+            user, sep, password = (
+                base64.b64decode(token.strip(), validate=True).decode("utf-8").partition(":")
+            )
         except (binascii.Error, UnicodeDecodeError):
             raise HttpError(401, "bad credentials", challenge) from None
         good_user = hmac.compare_digest(user.encode(), c.username.encode())
@@ -568,14 +653,15 @@ class HmiServer:
         if not (sep and good_user and good_pass):
             raise HttpError(401, "bad credentials", challenge)
 
-    async def _route(self, request: Request, reader: asyncio.StreamReader,
-                     writer: asyncio.StreamWriter) -> None:
+    async def _route(
+        self, request: Request, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
         path, method = request.path, request.method
         if path.startswith("/api/cmd/"):
             if method != "POST":
                 raise HttpError(405, "use POST", {"Allow": "POST"})
             self._check_post(request)
-            status, reply = await self.command(path[len("/api/cmd/"):], request.body)
+            status, reply = await self.command(path[len("/api/cmd/") :], request.body)
             await self._respond(writer, status, _dumps(reply).encode(), "application/json")
             return
         if method not in ("GET", "HEAD"):
@@ -587,23 +673,35 @@ class HmiServer:
             else:
                 await self._sse(reader, writer)
         elif path in ("/", "/index.html") or path.startswith("/static/"):
-            name = "index.html" if path in ("/", "/index.html") else path[len("/static/"):]
+            name = "index.html" if path in ("/", "/index.html") else path[len("/static/") :]
             if name not in self._static:
                 raise HttpError(404, "not found")
-            await self._respond(writer, 200, self._static[name], STATIC_TYPES[name],
-                                head_only=head_only)
+            await self._respond(
+                writer, 200, self._static[name], STATIC_TYPES[name], head_only=head_only
+            )
         elif path == "/favicon.ico" and "favicon.svg" in self._static:
-            await self._respond(writer, 200, self._static["favicon.svg"], "image/svg+xml",
-                                head_only=head_only)
+            await self._respond(
+                writer, 200, self._static["favicon.svg"], "image/svg+xml", head_only=head_only
+            )
         elif path == "/api/snapshot":
-            await self._respond(writer, 200, _dumps(self.snapshot()).encode(),
-                                "application/json", head_only=head_only)
+            await self._respond(
+                writer,
+                200,
+                _dumps(self.snapshot()).encode(),
+                "application/json",
+                head_only=head_only,
+            )
         elif path == "/api/recordings":
             files = await asyncio.to_thread(self._list_recordings)
-            await self._respond(writer, 200, _dumps({"files": files}).encode(),
-                                "application/json", head_only=head_only)
+            await self._respond(
+                writer,
+                200,
+                _dumps({"files": files}).encode(),
+                "application/json",
+                head_only=head_only,
+            )
         elif path.startswith("/recordings/"):
-            await self._download(writer, path[len("/recordings/"):], head_only)
+            await self._download(writer, path[len("/recordings/") :], head_only)
         else:
             raise HttpError(404, "not found")
 
@@ -624,14 +722,23 @@ class HmiServer:
         for p in folder.iterdir():
             if p.is_file() and FILE_RE.match(p.name) and p.suffix.lower() in DOWNLOAD_TYPES:
                 st = p.stat()
-                out.append({"name": p.name, "size": st.st_size, "mtime": st.st_mtime,
-                            "url": f"/recordings/{p.name}"})
+                out.append(
+                    {
+                        "name": p.name,
+                        "size": st.st_size,
+                        "mtime": st.st_mtime,
+                        "url": f"/recordings/{p.name}",
+                    }
+                )
         out.sort(key=lambda f: f["mtime"], reverse=True)
         return out
 
     def _recording_path(self, name: str) -> Path:
-        if not FILE_RE.match(name) or ".." in name or Path(name).suffix.lower() \
-                not in DOWNLOAD_TYPES:
+        if (
+            not FILE_RE.match(name)
+            or ".." in name
+            or Path(name).suffix.lower() not in DOWNLOAD_TYPES
+        ):
             raise HttpError(404, "no such recording")
         folder = self.config.recordings_dir.resolve()
         path = (folder / name).resolve()
@@ -644,8 +751,13 @@ class HmiServer:
         ctype = DOWNLOAD_TYPES[path.suffix.lower()]
         with await asyncio.to_thread(path.open, "rb") as f:
             size = os.fstat(f.fileno()).st_size
-            self._write_head(writer, 200, ctype, size, {
-                "Content-Disposition": f'attachment; filename="{path.name}"'})
+            self._write_head(
+                writer,
+                200,
+                ctype,
+                size,
+                {"Content-Disposition": f'attachment; filename="{path.name}"'},
+            )
             if head_only:
                 await writer.drain()
                 return
@@ -668,14 +780,17 @@ class HmiServer:
         self._clients.add(client)  # same step as the snapshot: no message falls in between
         gone = asyncio.create_task(reader.read(1))  # EOF: the page was closed
         try:
-            writer.write(b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream; charset=utf-8\r\n"
-                         b"Cache-Control: no-store\r\nX-Accel-Buffering: no\r\n"
-                         b"Connection: close\r\n\r\nretry: 1000\n\n")
+            writer.write(
+                b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream; charset=utf-8\r\n"
+                b"Cache-Control: no-store\r\nX-Accel-Buffering: no\r\n"
+                b"Connection: close\r\n\r\nretry: 1000\n\n"
+            )
             await writer.drain()
             while not self._stopping:
                 get = asyncio.ensure_future(client.queue.get())
-                done, _ = await asyncio.wait({get, gone}, timeout=HEARTBEAT_S,
-                                             return_when=asyncio.FIRST_COMPLETED)
+                done, _ = await asyncio.wait(
+                    {get, gone}, timeout=HEARTBEAT_S, return_when=asyncio.FIRST_COMPLETED
+                )
                 if get not in done:
                     get.cancel()
                     if gone in done:
@@ -693,17 +808,38 @@ class HmiServer:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await gone
 
-    def _write_head(self, writer: asyncio.StreamWriter, status: int, ctype: str, length: int,
-                    extra: dict[str, str] | None = None) -> None:
-        headers = {"Content-Type": ctype, "Content-Length": str(length),
-                   "Date": formatdate(usegmt=True), "Connection": "close",
-                   **SECURITY_HEADERS, **(extra or {})}
-        head = f"HTTP/1.1 {status} {REASONS.get(status, 'Error')}\r\n" + "".join(
-            f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n"
+    def _write_head(
+        self,
+        writer: asyncio.StreamWriter,
+        status: int,
+        ctype: str,
+        length: int,
+        extra: dict[str, str] | None = None,
+    ) -> None:
+        headers = {
+            "Content-Type": ctype,
+            "Content-Length": str(length),
+            "Date": formatdate(usegmt=True),
+            "Connection": "close",
+            **SECURITY_HEADERS,
+            **(extra or {}),
+        }
+        head = (
+            f"HTTP/1.1 {status} {REASONS.get(status, 'Error')}\r\n"
+            + "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+            + "\r\n"
+        )
         writer.write(head.encode("latin-1"))
 
-    async def _respond(self, writer: asyncio.StreamWriter, status: int, body: bytes, ctype: str,
-                       extra: dict[str, str] | None = None, head_only: bool = False) -> None:
+    async def _respond(
+        self,
+        writer: asyncio.StreamWriter,
+        status: int,
+        body: bytes,
+        ctype: str,
+        extra: dict[str, str] | None = None,
+        head_only: bool = False,
+    ) -> None:
         self._write_head(writer, status, ctype, len(body), extra)
         if not head_only:
             writer.write(body)
