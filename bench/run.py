@@ -13,16 +13,17 @@ baseline_value``), with the conditions it was measured under. Sections:
 * ``compute`` — chain scan at batch 1, batch simulator per loop-step, one DE tuning, the full
   thesis table vs a scalar pure-Python loop (:mod:`bench.compute`);
 * ``mqtt``    — MQTT command -> applied latency of the real service (``plc-runtime run``) at
-  5/100 Hz vs a plain publish -> subscribe echo through the same broker;
+  5/100 Hz vs a plain publish -> subscribe echo through the same broker, with and without
+  TCP_NODELAY on the service's and the broker's sockets;
 * ``service`` — CPU and RSS of the service process (controller + MQTT) at 5/100 Hz vs the same
   service without MQTT (:mod:`bench.mqtt_bench` for both).
 
 Examples::
 
-    python -m bench.run --out bench/results.json                 # everything (~6-7 min)
+    python -m bench.run --out bench/results.json                 # everything (~12 min)
     python -m bench.run --scan-seconds 10 --option-seconds 4     # quicker
     python -m bench.run --only compute --only modbus --out /tmp/r.json
-    python -m bench.run --only mqtt --only service --out /tmp/r.json   # ~2.5 min
+    python -m bench.run --only mqtt --only service --out /tmp/r.json   # ~6 min
 """
 
 from __future__ import annotations
@@ -83,8 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--mqtt-seconds",
         type=float,
         default=None,
-        help="time budget per rate of the MQTT command latency: about one command per scan "
-        "period, 50-1000 commands (default 40; 12 with --quick)",
+        help="time budget per rate of the MQTT command latency (two brokers x two service "
+        "variants, a round is about two scan periods; 50-1000 commands per variant and broker; "
+        "default 60; 16 with --quick)",
     )
     p.add_argument(
         "--service-seconds",
@@ -250,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
     io_floor: list[float] = []
-    mqtt_seconds = args.mqtt_seconds or (12.0 if args.quick else 40.0)
+    mqtt_seconds = args.mqtt_seconds or (16.0 if args.quick else 60.0)
     service_seconds = args.service_seconds or (10.0 if args.quick else 30.0)
 
     def do_modbus() -> list[Entry]:

@@ -59,11 +59,13 @@ class ScalarLoop:
         u0 = min(max(self.valve, self.u_min), self.u_max)
         self.output = u0
         self.integral = u0 - self.kc * (self.bw * t.h0_cm - self.level)
-        # Kano
+        # Kano, reset as plc_runtime.blocks.stiction.Kano does: the stem at the command, at rest
+        # after a move in direction d0, so the stop point sits (S - J)/2 beyond it
         self.S, self.J = S, J
         u = min(max(self.valve, 0.0), 100.0)
-        self.u_prev, self.du_prev, self.u_s = u, 0.0, u
+        self.u_prev, self.du_prev = u, 0.0
         self.stuck, self.d, self.y = True, d0, u
+        self.u_s = u + d0 * (S - J) / 2.0
         self.steps = 0
 
     def measure(self) -> float:

@@ -1,0 +1,761 @@
+"""Sections 4 and 5: the real service (``plc-runtime run --config FILE``, controller + MQTT) in its
+own process against the simulated slave and a local broker (mosquitto when installed).
+
+* ``mqtt``: command -> applied latency. One client in this process sends ``cmd/setpoint``
+  commands (alternating values, unique ids, one in flight) and times publish -> the reply on
+  ``<prefix>/reply`` (``{"id", "ok", "reason", "applied_at_scan"}``), and publish -> the retained
+  ``state`` carrying the new set-point. Baseline, interleaved command by command so both share
+  the same seconds of this noisy machine: the same client publishing to a topic it subscribes
+  itself (a plain publish -> subscribe echo through the same broker, same QoS 1). Before each
+  command the client waits a random time in [0, period) so commands arrive at a uniformly
+  random phase of the scan: a change is installed at the next scan boundary, so the wait for it
+  alone is uniform on [0, period). Two service variants run side by side, each with its own
+  slave: the service as shipped, and the same under :mod:`bench.service_nodelay`
+  (``TCP_NODELAY`` on its MQTT socket); and the whole is done with two brokers: mosquitto as
+  :class:`LocalBroker` runs it, and with ``set_tcp_nodelay true`` (:class:`NoDelayBroker`). As
+  shipped, Nagle's algorithm and the 40 ms delayed ACK set the latency; the arms show which
+  socket option removes it. The measuring client itself always sets ``TCP_NODELAY``.
+* ``service``: CPU (utime + stime from ``/proc/<pid>/stat`` over a measured window) and RSS
+  (``VmRSS`` / ``VmHWM`` from ``/proc/<pid>/status`` at its end) of the service process with MQTT
+  publishing telemetry, health and KPIs. Baseline: the same service with ``[mqtt] enabled =
+  false`` (controller only, same chain, same soft-real-time defaults, its own slave), run
+  concurrently by default so both share the machine's load; a bare Python process idling in an
+  asyncio loop is measured alongside for the interpreter's floor.
+
+Both run the chain of section 1 (PI -> knocker -> Kano) on the real-time clock, at the scan
+periods of the issue (0.2 s and 0.01 s).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+
+from sim_rig.broker import LocalBroker
+
+from .common import REPO, Entry, conditions, cpu_ticks, pct, rss_kb, slave, stop
+from .scan_worker import KANO_US, KNOCKER_US
+from .service_nodelay import NODELAY
+
+RATES = (5.0, 100.0)
+LATENCY_TARGET_PERIODS = 2.0
+CPU_TARGET_PCT = 2.0
+RSS_TARGET_MB = 80.0
+SETPOINTS_CM = (15.0, 15.5)
+REPLY_TIMEOUT_S = 5.0
+ONLINE_TIMEOUT_S = 30.0
+BASE_ECHO = "plain MQTT publish -> subscribe echo, same client and broker, QoS 1"
+BASE_NO_MQTT = "the same service with [mqtt] enabled = false (controller only), same run"
+# the service as shipped, and with TCP_NODELAY on its MQTT socket (bench.service_nodelay)
+VARIANTS = {"stock": "plc_runtime.cli", "nodelay": "bench.service_nodelay"}
+VARIANTS_DOC = {
+    "stock": "the service as shipped",
+    "nodelay": "the service with TCP_NODELAY on its MQTT socket (bench.service_nodelay)",
+}
+# the broker as sim_rig.broker.LocalBroker runs it, and with set_tcp_nodelay true
+BROKERS = {"default": "LocalBroker defaults", "nodelay": "set_tcp_nodelay true"}
+IDLE_PY = "import asyncio; asyncio.run(asyncio.sleep(3600))"
+# what scipy adds to a process that has numpy already (plc_runtime.tuning imports these two
+# at module level, and the service imports plc_runtime.tuning at start-up)
+SCIPY_RSS_PY = """
+import json
+def rss():
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) for l in f if l.startswith("VmRSS")) / 1024
+import numpy
+a = rss()
+import scipy.optimize, scipy.stats
+print(json.dumps({"numpy_mb": a, "with_scipy_mb": rss()}))
+"""
+
+
+def rate_label(rate: float) -> str:
+    return f"{rate:g}hz"
+
+
+def commands_for(rate: float, seconds: float) -> int:
+    """Commands per service variant, broker and rate for a time budget: a round (echo, then one
+    command to each of the two variants, each after a random gap) takes about two scan periods,
+    and it is done with two brokers; 50-1000."""
+    return int(min(1000, max(50, round(seconds * rate / 4))))
+
+
+# ---------------------------------------------------------------------------- the service
+
+
+def write_config(
+    folder: Path, name: str, period_s: float, modbus_port: int, broker_port: int | None
+) -> Path:
+    """A service configuration: the section-1 chain, real-time clock, MQTT on ``broker_port``
+    (disabled when None); everything else at the service's defaults."""
+    stiction = ", ".join(f"{k} = {v!r}" for k, v in KANO_US.items())
+    compensator = ", ".join(f"{k} = {v!r}" for k, v in KNOCKER_US.items())
+    lines = [
+        "[runtime]",
+        f"period_s = {period_s!r}",
+        'clock = "realtime"',
+        f'stiction = {{name = "kano", params = {{{stiction}}}}}',
+        f'compensator = {{name = "knocker", params = {{{compensator}}}}}',
+        "[modbus]",
+        f"port = {modbus_port}",
+        "[logging]",
+        'format = "json"',
+        "[mqtt]",
+    ]
+    if broker_port is None:
+        lines.append("enabled = false")
+    else:
+        lines += [
+            "enabled = true",
+            f"port = {broker_port}",
+            f'rig_id = "{name}"',
+            f'recordings_dir = "{folder / "recordings"}"',
+        ]
+    path = folder / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+@dataclass
+class ServiceProc:
+    """``plc-runtime run --config FILE --json`` as a child process (stdout/stderr to files)."""
+
+    name: str
+    config: Path
+    folder: Path
+    module: str = "plc_runtime.cli"
+    proc: subprocess.Popen[bytes] = field(init=False)
+
+    def __post_init__(self) -> None:
+        out = self.folder / f"{self.name}.out"
+        err = self.folder / f"{self.name}.err"
+        with out.open("wb") as o, err.open("wb") as e:
+            self.proc = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    self.module,
+                    "run",
+                    "--config",
+                    str(self.config),
+                    "--json",
+                ],
+                cwd=REPO,
+                stdout=o,
+                stderr=e,
+            )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def check_alive(self) -> None:
+        if self.proc.poll() is not None:
+            raise RuntimeError(
+                f"service {self.name} exited with {self.proc.returncode}: {self.tail()}"
+            )
+
+    def tail(self) -> str:
+        err = self.folder / f"{self.name}.err"
+        return err.read_text(errors="replace")[-1500:] if err.exists() else ""
+
+    def finish(self) -> dict[str, Any]:
+        """SIGTERM (the service's clean shutdown), then its final JSON report."""
+        stop(self.proc)
+        text = (self.folder / f"{self.name}.out").read_text(errors="replace")
+        if self.proc.returncode != 0:
+            raise RuntimeError(
+                f"service {self.name} ended with {self.proc.returncode}: {self.tail()}"
+            )
+        try:
+            report: dict[str, Any] = json.loads(text)
+        except ValueError:
+            report = {"unparsed_stdout": text[-500:]}
+        return report
+
+
+@contextlib.contextmanager
+def service(
+    folder: Path,
+    name: str,
+    period_s: float,
+    modbus_port: int,
+    broker_port: int | None,
+    module: str = "plc_runtime.cli",
+) -> Iterator[ServiceProc]:
+    config = write_config(folder, name, period_s, modbus_port, broker_port)
+    svc = ServiceProc(name, config, folder, module)
+    try:
+        yield svc
+    finally:
+        stop(svc.proc)
+
+
+async def wait_online(client: aiomqtt.Client, prefix: str, svc: ServiceProc) -> None:
+    """Wait for the retained ``online`` of a service (its command subscription is then live)."""
+    await client.subscribe(f"{prefix}/status", qos=1)
+    try:
+        async with asyncio.timeout(ONLINE_TIMEOUT_S):
+            async for m in client.messages:
+                if str(m.topic) == f"{prefix}/status" and m.payload == b"online":
+                    return
+    except TimeoutError:
+        svc.check_alive()
+        raise RuntimeError(f"service {svc.name} not online after {ONLINE_TIMEOUT_S:g} s") from None
+
+
+def _broker_pid(broker: LocalBroker) -> int | None:
+    proc = getattr(broker, "_proc", None)  # mosquitto's child process (None for amqtt)
+    return None if proc is None else int(proc.pid)
+
+
+# ---------------------------------------------------------------------------- section 4
+
+
+class Dispatcher:
+    """Reads every message of the client once and resolves the waiter it belongs to, with the
+    arrival time taken on receipt (``time.perf_counter``)."""
+
+    def __init__(self, client: aiomqtt.Client, echo_topic: str) -> None:
+        self.client = client
+        self.echo_topic = echo_topic
+        self.replies: dict[str, asyncio.Future[tuple[float, dict[str, Any]]]] = {}
+        self.echoes: dict[str, asyncio.Future[float]] = {}
+        self.state_waits: dict[str, tuple[float, asyncio.Future[float]]] = {}
+        self.unmatched = 0
+
+    async def run(self) -> None:
+        async for m in self.client.messages:
+            t = time.perf_counter()
+            topic = str(m.topic)
+            payload = m.payload if isinstance(m.payload, bytes) else str(m.payload).encode()
+            if topic == self.echo_topic:
+                fut = self.echoes.pop(payload.decode(), None)
+                if fut is not None and not fut.done():
+                    fut.set_result(t)
+                    continue
+            elif topic.endswith("/reply"):
+                body = json.loads(payload)
+                rfut = self.replies.pop(str(body.get("id")), None)
+                if rfut is not None and not rfut.done():
+                    rfut.set_result((t, body))
+                    continue
+            elif topic.endswith("/state") and topic in self.state_waits:
+                value, sfut = self.state_waits[topic]
+                if json.loads(payload).get("setpoint_cm") == value and not sfut.done():
+                    sfut.set_result(t)
+                    del self.state_waits[topic]
+                    continue
+            self.unmatched += 1
+
+
+@dataclass
+class LatencyRun:
+    """What one service variant answered."""
+
+    command_ms: list[float] = field(default_factory=list)
+    state_ms: list[float] = field(default_factory=list)
+    applied_scans: list[int] = field(default_factory=list)
+    rejected: list[str] = field(default_factory=list)
+    timeouts: int = 0
+
+
+async def _echo_once(client: aiomqtt.Client, d: Dispatcher, i: int) -> float | None:
+    """The baseline: publish to a topic this client subscribes; ms, None on a timeout."""
+    eid = f"e{i}"
+    fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
+    d.echoes[eid] = fut
+    t0 = time.perf_counter()
+    await client.publish(d.echo_topic, eid.encode(), qos=1)
+    try:
+        return (await asyncio.wait_for(fut, REPLY_TIMEOUT_S) - t0) * 1e3
+    except TimeoutError:
+        d.echoes.pop(eid, None)
+        return None
+
+
+async def _command_once(
+    client: aiomqtt.Client, d: Dispatcher, prefix: str, run: LatencyRun | None, cid: str, i: int
+) -> None:
+    """One ``cmd/setpoint``, timed to its reply and to the ``state`` that shows the new value."""
+    loop = asyncio.get_running_loop()
+    value = SETPOINTS_CM[i % 2]
+    rfut: asyncio.Future[tuple[float, dict[str, Any]]] = loop.create_future()
+    sfut: asyncio.Future[float] = loop.create_future()
+    d.replies[cid] = rfut
+    d.state_waits[f"{prefix}/state"] = (value, sfut)
+    body = json.dumps({"id": cid, "value_cm": value}).encode()
+    t0 = time.perf_counter()
+    await client.publish(f"{prefix}/cmd/setpoint", body, qos=1)
+    try:
+        t1, reply = await asyncio.wait_for(rfut, REPLY_TIMEOUT_S)
+    except TimeoutError:
+        d.replies.pop(cid, None)
+        d.state_waits.pop(f"{prefix}/state", None)
+        if run is not None:
+            run.timeouts += 1
+        return
+    ts: float | None = None
+    with contextlib.suppress(TimeoutError):  # published before the reply: normally resolved
+        ts = await asyncio.wait_for(sfut, 1.0)
+    d.state_waits.pop(f"{prefix}/state", None)
+    if run is None:
+        return
+    if not reply.get("ok"):
+        run.rejected.append(str(reply.get("reason")))
+        return
+    run.command_ms.append((t1 - t0) * 1e3)
+    run.applied_scans.append(int(reply["applied_at_scan"]))
+    if ts is not None:
+        run.state_ms.append((ts - t0) * 1e3)
+
+
+async def _latency_rate(
+    broker: LocalBroker, folder: Path, rate: float, n: int, warmup: int
+) -> dict[str, Any]:
+    period = 1.0 / rate
+    tag = f"{rate:g}".replace(".", "_")
+    echo_topic = f"bench/lat-{tag}/echo"
+    names = {v: f"bench-lat-{tag}-{v}" for v in VARIANTS}
+    runs = {v: LatencyRun() for v in VARIANTS}
+    echo_ms: list[float] = []
+    echo_timeouts = 0
+    broker_pid = _broker_pid(broker)
+    with contextlib.ExitStack() as stack:
+        svcs: dict[str, ServiceProc] = {}
+        slave_pids: dict[str, int] = {}
+        for v in VARIANTS:
+            port, slave_pids[v] = stack.enter_context(slave(period))
+            svcs[v] = stack.enter_context(
+                service(folder, names[v], period, port, broker.port, VARIANTS[v])
+            )
+        async with aiomqtt.Client(
+            broker.host,
+            broker.port,
+            identifier=f"bench-lat-{tag}-client",
+            timeout=5.0,
+            socket_options=[NODELAY],
+        ) as client:
+            for v in VARIANTS:
+                await wait_online(client, f"tankrig/{names[v]}", svcs[v])
+            topics = [echo_topic]
+            for v in VARIANTS:
+                topics += [f"tankrig/{names[v]}/reply", f"tankrig/{names[v]}/state"]
+            for topic in topics:
+                await client.subscribe(topic, qos=1)
+            d = Dispatcher(client, echo_topic)
+            reader = asyncio.create_task(d.run())
+            rng = random.Random(int(rate))
+            order = list(VARIANTS)
+            pids = {f"service_{v}": s.pid for v, s in svcs.items()}
+            pids |= {f"slave_{v}": p for v, p in slave_pids.items()}
+            if broker_pid:
+                pids["broker"] = broker_pid
+            try:
+                for i in range(-warmup, n):
+                    if i == 0:
+                        c0, w0 = {k: cpu_ticks(p) for k, p in pids.items()}, time.monotonic()
+                    e = await _echo_once(client, d, i)
+                    if i >= 0:
+                        if e is None:
+                            echo_timeouts += 1
+                        else:
+                            echo_ms.append(e)
+                    order.reverse()  # alternate which variant goes first
+                    for v in order:
+                        await asyncio.sleep(rng.uniform(0.0, period))  # a random scan phase
+                        cid = f"{v}-{i}-{rng.getrandbits(32):08x}"
+                        await _command_once(
+                            client, d, f"tankrig/{names[v]}", runs[v] if i >= 0 else None, cid, i
+                        )
+                    if i % 50 == 0:
+                        for s in svcs.values():
+                            s.check_alive()
+                w1 = time.monotonic()
+                c1 = {k: cpu_ticks(p) for k, p in pids.items()}
+            finally:
+                reader.cancel()
+                with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                    await reader
+        rss = {v: rss_kb(s.pid).get("VmRSS", 0) / 1024 for v, s in svcs.items()}
+        reports = {v: s.finish() for v, s in svcs.items()}
+
+    cpu: dict[str, float | None] = {}
+    for k in pids:
+        a, b = c0[k], c1[k]
+        cpu[k] = None if a is None or b is None else 100.0 * (b - a) / (w1 - w0)
+    out: dict[str, Any] = {
+        "rate_hz": rate,
+        "period_s": period,
+        "commands_per_variant": n,
+        "warmup": warmup,
+        "seconds": w1 - w0,
+        "echo": {**_stats_ms(echo_ms, period), "timeouts": echo_timeouts},
+        "unmatched_messages": d.unmatched,
+        "cpu_pct": cpu,
+    }
+    for v, r in runs.items():
+        scans = r.applied_scans
+        out[v] = {
+            "answered": len(r.command_ms),
+            "timeouts": r.timeouts,
+            "rejected": r.rejected[:5],
+            "command": _stats_ms(r.command_ms, period),
+            "state": _stats_ms(r.state_ms, period),
+            "applied_scans_increasing": all(b > a for a, b in itertools.pairwise(scans)),
+            "rss_mb": rss[v],
+            "health": reports[v].get("health"),
+        }
+    return out
+
+
+def _stats_ms(ms: list[float], period_s: float) -> dict[str, float]:
+    p50, p99 = pct(ms, 50), pct(ms, 99)
+    return {
+        "n": float(len(ms)),
+        "p50_ms": p50,
+        "p90_ms": pct(ms, 90),
+        "p99_ms": p99,
+        "max_ms": max(ms) if ms else float("nan"),
+        "mean_ms": sum(ms) / len(ms) if ms else float("nan"),
+        "p50_periods": p50 / (period_s * 1e3),
+        "p99_periods": p99 / (period_s * 1e3),
+    }
+
+
+class NoDelayBroker(LocalBroker):
+    """mosquitto as :class:`LocalBroker` runs it, plus ``set_tcp_nodelay true`` (mosquitto's
+    default is false: Nagle's algorithm on every client socket)."""
+
+    async def start(self) -> None:
+        if self.kind != "mosquitto":
+            raise RuntimeError("set_tcp_nodelay needs mosquitto")
+        # LocalBroker's own temporary folder and child-process handle, so stop() works unchanged
+        conf = Path(self._dir.name) / "mosquitto.conf"
+        conf.write_text(
+            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            "log_dest none\nset_tcp_nodelay true\n",
+            encoding="utf-8",
+        )
+        exe = shutil.which("mosquitto")
+        assert exe is not None
+        self._proc = subprocess.Popen(
+            [exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        await wait_port(self.port)
+
+
+async def wait_port(port: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"broker did not open port {port}") from None
+            await asyncio.sleep(0.05)
+
+
+async def _latency_all(rates: tuple[float, ...], seconds: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"broker": "mosquitto" if shutil.which("mosquitto") else "amqtt"}
+    brokers = BROKERS if out["broker"] == "mosquitto" else ("default",)
+    with tempfile.TemporaryDirectory(prefix="tankrig-bench-mqtt-") as tmp:
+        for rate in rates:
+            n = commands_for(rate, seconds)
+            out[rate_label(rate)] = {}
+            for kind in brokers:
+                print(
+                    f"  MQTT command latency {rate:g} Hz, broker {kind}: {n} commands to each of "
+                    f"the {' and '.join(VARIANTS)} service ...",
+                    flush=True,
+                )
+                broker = NoDelayBroker("mosquitto") if kind == "nodelay" else LocalBroker()
+                async with broker:
+                    out[rate_label(rate)][kind] = await _latency_rate(
+                        broker, Path(tmp), rate, n, warmup=min(20, n // 5)
+                    )
+    return out
+
+
+def _combo_name(broker: str, service: str) -> str:
+    if broker == "default" and service == "stock":
+        return ""
+    if broker == "nodelay" and service == "nodelay":
+        return ".both_nodelay"
+    return ".broker_nodelay" if broker == "nodelay" else ".service_nodelay"
+
+
+def run_latency(
+    seconds: float, rates: tuple[float, ...] = RATES
+) -> tuple[list[Entry], dict[str, Any]]:
+    raw = asyncio.run(_latency_all(rates, seconds))
+    entries: list[Entry] = []
+    for rate in rates:
+        lab = rate_label(rate)
+        period_ms = 1e3 / rate
+        in_target = rate == 100.0
+        limit_ms = LATENCY_TARGET_PERIODS * period_ms
+        shipped = raw[lab]["default"]["stock"]["command"]
+        for kind, r in raw[lab].items():
+            e = r["echo"]
+            for v in VARIANTS:
+                x = r[v]
+                c, s = x["command"], x["state"]
+                health = x["health"] or {}
+                cond = conditions(
+                    event_loop="asyncio (service: stock loop, realtime.RECOMMENDED defaults)",
+                    scan_period_s=1.0 / rate,
+                    broker=f"{raw['broker']} ({BROKERS[kind]})",
+                    service=VARIANTS_DOC[v],
+                    commands=r["commands_per_variant"],
+                    answered=x["answered"],
+                    timeouts=x["timeouts"],
+                    service_cpu_pct=r["cpu_pct"].get(f"service_{v}"),
+                    bench_client="aiomqtt with TCP_NODELAY, QoS 1",
+                )
+                name = f"mqtt.command_to_applied.{lab}{_combo_name(kind, v)}"
+                missing = r["commands_per_variant"] - x["answered"]
+                judged = in_target and _combo_name(kind, v) in ("", ".both_nodelay")
+                vs = "" if name.endswith(lab) else f"; x {c['p99_ms'] / shipped['p99_ms']:.2f} of "
+                vs += "" if name.endswith(lab) else "the shipped p99"
+                entries += [
+                    Entry(
+                        f"{name}.p50",
+                        c["p50_ms"],
+                        "ms",
+                        BASE_ECHO,
+                        e["p50_ms"],
+                        cond,
+                        note=f"{VARIANTS_DOC[v]}, broker {BROKERS[kind]}: publish cmd/setpoint -> "
+                        f"reply with applied_at_scan, {c['p50_periods']:.2f} scan periods; mean "
+                        f"{c['mean_ms']:.2f} ms (the wait for the scan boundary alone averages "
+                        f"{period_ms / 2:g} ms); -> state p50 {s['p50_ms']:.2f} ms",
+                    ),
+                    Entry(
+                        f"{name}.p99",
+                        c["p99_ms"],
+                        "ms",
+                        BASE_ECHO,
+                        e["p99_ms"],
+                        cond,
+                        target=f"<= {LATENCY_TARGET_PERIODS:g} scan periods ({limit_ms:g} ms)"
+                        if judged
+                        else None,
+                        meets_target=(c["p99_ms"] <= limit_ms and missing == 0) if judged else None,
+                        note=f"{c['p99_periods']:.2f} scan periods; max {c['max_ms']:.1f} ms; "
+                        f"{x['answered']} of {r['commands_per_variant']} answered "
+                        f"({x['timeouts']} timeouts); service overruns "
+                        f"{health.get('overruns', float('nan')):.0f} of "
+                        f"{health.get('scans', float('nan')):.0f} scans{vs}",
+                    ),
+                ]
+    return entries, raw
+
+
+# ---------------------------------------------------------------------------- section 5
+
+
+async def _count_telemetry(
+    host: str, port: int, prefix: str, seconds: float, counts: dict[str, int]
+) -> None:
+    async with aiomqtt.Client(host, port, identifier=f"{prefix}-counter".replace("/", "-")) as c:
+        await c.subscribe(f"{prefix}/#", qos=0)
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(seconds):
+                async for m in c.messages:
+                    key = str(m.topic).rsplit("/", 1)[-1]
+                    counts[key] = counts.get(key, 0) + 1
+
+
+def _cpu_window(pids: dict[str, int], seconds: float) -> dict[str, float | None]:
+    c0 = {k: cpu_ticks(p) for k, p in pids.items()}
+    w0 = time.monotonic()
+    time.sleep(seconds)
+    c1 = {k: cpu_ticks(p) for k, p in pids.items()}
+    w = time.monotonic() - w0
+    out: dict[str, float | None] = {}
+    for k in pids:
+        a, b = c0[k], c1[k]
+        out[k] = None if a is None or b is None else 100.0 * (b - a) / w
+    return out
+
+
+async def _service_rate(
+    broker: LocalBroker,
+    folder: Path,
+    rate: float,
+    seconds: float,
+    settle_s: float,
+    concurrent: bool,
+) -> dict[str, Any]:
+    period = 1.0 / rate
+    name = f"bench-svc-{rate:g}"
+    prefix = f"tankrig/{name}"
+    result: dict[str, Any] = {"rate_hz": rate, "seconds": seconds, "settle_s": settle_s}
+    broker_pid = _broker_pid(broker)
+
+    async def measure_mqtt(extra: dict[str, int]) -> None:
+        with (
+            slave(period) as (port, slave_pid),
+            service(folder, name, period, port, broker.port) as svc,
+        ):
+            async with aiomqtt.Client(broker.host, broker.port, identifier=f"{name}-w") as client:
+                await wait_online(client, prefix, svc)
+            await asyncio.sleep(settle_s)
+            svc.check_alive()
+            counts: dict[str, int] = {}
+            counter = asyncio.create_task(
+                _count_telemetry(broker.host, broker.port, prefix, seconds, counts)
+            )
+            pids = {"service": svc.pid, "slave": slave_pid, **extra}
+            if broker_pid:
+                pids["broker"] = broker_pid
+            cpu = await asyncio.to_thread(_cpu_window, pids, seconds)
+            await counter
+            rss = rss_kb(svc.pid)
+            result["mqtt"] = {
+                "cpu_pct": cpu,
+                "rss_mb": rss.get("VmRSS", 0) / 1024,
+                "hwm_mb": rss.get("VmHWM", 0) / 1024,
+                "messages": counts,
+                "health": svc.finish().get("health"),
+            }
+
+    def measure_bare(extra: dict[str, int]) -> None:
+        with (
+            slave(period) as (port, slave_pid),
+            service(folder, f"{name}-nomqtt", period, port, None) as svc,
+        ):
+            time.sleep(settle_s + 1.0)
+            svc.check_alive()
+            cpu = _cpu_window({"service": svc.pid, "slave": slave_pid, **extra}, seconds)
+            rss = rss_kb(svc.pid)
+            result["no_mqtt"] = {
+                "cpu_pct": cpu,
+                "rss_mb": rss.get("VmRSS", 0) / 1024,
+                "hwm_mb": rss.get("VmHWM", 0) / 1024,
+                "health": svc.finish().get("health"),
+            }
+
+    idle = subprocess.Popen([sys.executable, "-c", IDLE_PY], cwd=REPO)
+    try:
+        if concurrent:
+            await asyncio.gather(
+                measure_mqtt({"idle_python": idle.pid}), asyncio.to_thread(measure_bare, {})
+            )
+        else:
+            await measure_mqtt({"idle_python": idle.pid})
+            await asyncio.to_thread(measure_bare, {})
+        rss = rss_kb(idle.pid)
+        result["idle_python"] = {
+            "cpu_pct": result["mqtt"]["cpu_pct"].pop("idle_python"),
+            "rss_mb": rss.get("VmRSS", 0) / 1024,
+        }
+    finally:
+        stop(idle)
+    return result
+
+
+async def _service_all(
+    rates: tuple[float, ...], seconds: float, settle_s: float, concurrent: bool
+) -> dict[str, Any]:
+    out: dict[str, Any] = {"schedule": "concurrent" if concurrent else "sequential"}
+    probe = subprocess.run(
+        [sys.executable, "-c", SCIPY_RSS_PY], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    out["scipy_import"] = json.loads(probe.stdout) if probe.returncode == 0 else None
+    with tempfile.TemporaryDirectory(prefix="tankrig-bench-svc-") as tmp:
+        async with LocalBroker() as broker:
+            out["broker"] = broker.kind
+            for rate in rates:
+                print(
+                    f"  service CPU/RSS {rate:g} Hz, {seconds:g} s, with and without MQTT "
+                    f"({out['schedule']}) ...",
+                    flush=True,
+                )
+                out[rate_label(rate)] = await _service_rate(
+                    broker, Path(tmp), rate, seconds, settle_s, concurrent
+                )
+    return out
+
+
+def run_service(
+    seconds: float,
+    rates: tuple[float, ...] = RATES,
+    concurrent: bool = True,
+    settle_s: float = 3.0,
+) -> tuple[list[Entry], dict[str, Any]]:
+    raw = asyncio.run(_service_all(rates, seconds, settle_s, concurrent))
+    entries: list[Entry] = []
+    sp = raw["scipy_import"]
+    scipy_note = (
+        f"; importing scipy.optimize + scipy.stats (plc_runtime.tuning, at start-up) adds "
+        f"{sp['with_scipy_mb'] - sp['numpy_mb']:.1f} MB to a process with numpy"
+        if sp
+        else ""
+    )
+    for rate in rates:
+        r = raw[rate_label(rate)]
+        m, b, idle = r["mqtt"], r["no_mqtt"], r["idle_python"]
+        msgs = m["messages"]
+        per_s = {k: v / seconds for k, v in sorted(msgs.items())}
+        cond = conditions(
+            event_loop="asyncio (service: stock loop, realtime.RECOMMENDED)",
+            scan_period_s=1.0 / rate,
+            broker=raw["broker"],
+            schedule=raw["schedule"],
+            seconds=seconds,
+        )
+        in_target = rate == 5.0
+        cpu, cpu_b = m["cpu_pct"]["service"], b["cpu_pct"]["service"]
+        others = ", ".join(
+            f"{k} {v:.1f} %" for k, v in m["cpu_pct"].items() if k != "service" and v is not None
+        )
+        entries += [
+            Entry(
+                f"service.{rate_label(rate)}.cpu",
+                cpu,
+                "% of one core",
+                BASE_NO_MQTT,
+                cpu_b,
+                cond,
+                target=f"<= {CPU_TARGET_PCT:g} %" if in_target else None,
+                meets_target=(cpu is not None and cpu <= CPU_TARGET_PCT) if in_target else None,
+                note="plc-runtime run --config (controller + MQTT), /proc/<pid>/stat over the "
+                "window; MQTT messages/s seen: "
+                + ", ".join(f"{k} {v:.1f}" for k, v in per_s.items())
+                + f"; also: {others}; bare asyncio python idling {idle['cpu_pct'] or 0:.2f} %",
+            ),
+            Entry(
+                f"service.{rate_label(rate)}.rss",
+                m["rss_mb"],
+                "MB",
+                BASE_NO_MQTT,
+                b["rss_mb"],
+                cond,
+                target=f"<= {RSS_TARGET_MB:g} MB" if in_target else None,
+                meets_target=m["rss_mb"] <= RSS_TARGET_MB if in_target else None,
+                note=f"VmRSS at the end of the window; VmHWM {m['hwm_mb']:.1f} MB "
+                f"(without MQTT {b['hwm_mb']:.1f}); a bare asyncio python idling: "
+                f"{idle['rss_mb']:.1f} MB{scipy_note}",
+            ),
+        ]
+    return entries, raw
