@@ -23,6 +23,7 @@ import asyncio
 import contextlib
 import json
 import math
+import socket
 import ssl
 from collections import OrderedDict, deque
 from pathlib import Path
@@ -167,6 +168,8 @@ class MqttInterface:
             tls_context=tls_context,
             keepalive=c.keepalive_s,
             identifier=f"tankrig-{c.rig_id}",
+            # no Nagle: a small reply must not wait for the broker's delayed ACK (~40 ms)
+            socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)],
             timeout=5.0,
             max_queued_outgoing_messages=10_000,
         )

@@ -71,8 +71,6 @@ import numpy as np
 import structlog
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy.optimize import differential_evolution
-from scipy.stats import qmc
 
 from . import metrics
 from .changes import CompensatorChange
@@ -257,6 +255,8 @@ def initial_population(space: SearchSpace, population: int, seed: int) -> NDArra
     """Seeded Latin-hypercube initial population, shape (population, n_params)."""
     lo = np.array([b[0] for b in space.bounds])
     hi = np.array([b[1] for b in space.bounds])
+    from scipy.stats import qmc  # scipy is loaded only when a tuning run needs it (~70 MB)
+
     sampler = qmc.LatinHypercube(d=len(space.bounds), **_rng_kwargs(qmc.LatinHypercube, seed))
     return np.asarray(qmc.scale(sampler.random(population), lo, hi), dtype=np.float64)
 
@@ -1213,6 +1213,8 @@ class OnlineTuner:
         c = self.config
         try:
             init = initial_population(self.space, c.population, c.seed)
+            from scipy.optimize import differential_evolution
+
             result = differential_evolution(
                 self._objective,
                 list(self.space.bounds),

@@ -93,7 +93,8 @@ class LocalBroker:
                     )
                 auth = f"allow_anonymous false\npassword_file {pw}\n"
             conf.write_text(
-                f"listener {self.port} 127.0.0.1\n{auth}persistence false\nlog_dest none\n",
+                f"listener {self.port} 127.0.0.1\n{auth}persistence false\nlog_dest none\n"
+                "set_tcp_nodelay true\n",
                 encoding="utf-8",
             )
             exe = shutil.which("mosquitto")
