@@ -11,8 +11,8 @@ own process against the simulated slave and a local broker (mosquitto when insta
   random phase of the scan: a change is installed at the next scan boundary, so the wait for it
   alone is uniform on [0, period). Two service variants run side by side, each with its own
   slave: the service as shipped, and the same under :mod:`bench.service_nodelay`
-  (``TCP_NODELAY`` on its MQTT socket); and the whole is done with two brokers: mosquitto as
-  :class:`LocalBroker` runs it, and with ``set_tcp_nodelay true`` (:class:`NoDelayBroker`). As
+  (``TCP_NODELAY`` on its MQTT socket); and the whole is done with two brokers: mosquitto with its
+  default ``set_tcp_nodelay false`` and with ``true`` (``LocalBroker(tcp_nodelay=...)``). As
   shipped, Nagle's algorithm and the 40 ms delayed ACK set the latency; the arms show which
   socket option removes it. The measuring client itself always sets ``TCP_NODELAY``.
 * ``service``: CPU (utime + stime from ``/proc/<pid>/stat`` over a measured window) and RSS
@@ -66,8 +66,8 @@ VARIANTS_DOC = {
     "stock": "the service as shipped",
     "nodelay": "the service with TCP_NODELAY on its MQTT socket (bench.service_nodelay)",
 }
-# the broker as sim_rig.broker.LocalBroker runs it, and with set_tcp_nodelay true
-BROKERS = {"default": "LocalBroker defaults", "nodelay": "set_tcp_nodelay true"}
+# mosquitto with its own default (Nagle on), and with set_tcp_nodelay true (as shipped)
+BROKERS = {"default": "mosquitto default, set_tcp_nodelay false", "nodelay": "set_tcp_nodelay true"}
 IDLE_PY = "import asyncio; asyncio.run(asyncio.sleep(3600))"
 # what scipy adds to a process that has numpy already (plc_runtime.tuning imports these two
 # at module level, and the service imports plc_runtime.tuning at start-up)
@@ -437,46 +437,9 @@ def _stats_ms(ms: list[float], period_s: float) -> dict[str, float]:
     }
 
 
-class NoDelayBroker(LocalBroker):
-    """mosquitto as :class:`LocalBroker` runs it, plus ``set_tcp_nodelay true`` (mosquitto's
-    default is false: Nagle's algorithm on every client socket)."""
-
-    async def start(self) -> None:
-        if self.kind != "mosquitto":
-            raise RuntimeError("set_tcp_nodelay needs mosquitto")
-        # LocalBroker's own temporary folder and child-process handle, so stop() works unchanged
-        conf = Path(self._dir.name) / "mosquitto.conf"
-        conf.write_text(
-            f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-            "log_dest none\nset_tcp_nodelay true\n",
-            encoding="utf-8",
-        )
-        exe = shutil.which("mosquitto")
-        assert exe is not None
-        self._proc = subprocess.Popen(
-            [exe, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-        )
-        await wait_port(self.port)
-
-
-async def wait_port(port: int, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            _, writer = await asyncio.open_connection("127.0.0.1", port)
-            writer.close()
-            with contextlib.suppress(OSError):
-                await writer.wait_closed()
-            return
-        except OSError:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"broker did not open port {port}") from None
-            await asyncio.sleep(0.05)
-
-
 async def _latency_all(rates: tuple[float, ...], seconds: float) -> dict[str, Any]:
     out: dict[str, Any] = {"broker": "mosquitto" if shutil.which("mosquitto") else "amqtt"}
-    brokers = BROKERS if out["broker"] == "mosquitto" else ("default",)
+    brokers = BROKERS if out["broker"] == "mosquitto" else ("nodelay",)
     with tempfile.TemporaryDirectory(prefix="tankrig-bench-mqtt-") as tmp:
         for rate in rates:
             n = commands_for(rate, seconds)
@@ -487,7 +450,11 @@ async def _latency_all(rates: tuple[float, ...], seconds: float) -> dict[str, An
                     f"the {' and '.join(VARIANTS)} service ...",
                     flush=True,
                 )
-                broker = NoDelayBroker("mosquitto") if kind == "nodelay" else LocalBroker()
+                broker = (
+                    LocalBroker("mosquitto", tcp_nodelay=kind == "nodelay")
+                    if out["broker"] == "mosquitto"
+                    else LocalBroker("amqtt")
+                )
                 async with broker:
                     out[rate_label(rate)][kind] = await _latency_rate(
                         broker, Path(tmp), rate, n, warmup=min(20, n // 5)

@@ -36,7 +36,8 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-async def _wait_port(port: int, timeout: float = 10.0) -> None:
+async def wait_port(port: int, timeout: float = 10.0) -> None:
+    """Wait until something accepts TCP connections on 127.0.0.1:``port``."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
     while True:
@@ -58,8 +59,11 @@ class LocalBroker:
         kind: Literal["auto", "mosquitto", "amqtt"] = "auto",
         port: int | None = None,
         users: dict[str, str] | None = None,
+        tcp_nodelay: bool = True,
     ) -> None:
-        """``users``: username -> password; mosquitto then refuses anonymous clients."""
+        """``users``: username -> password; mosquitto then refuses anonymous clients.
+        ``tcp_nodelay``: mosquitto's ``set_tcp_nodelay`` (its own default is false: Nagle)."""
+        self.tcp_nodelay = tcp_nodelay
         if kind == "auto":
             kind = "mosquitto" if shutil.which("mosquitto") else "amqtt"
         self.kind: Literal["mosquitto", "amqtt"] = kind
@@ -94,7 +98,7 @@ class LocalBroker:
                 auth = f"allow_anonymous false\npassword_file {pw}\n"
             conf.write_text(
                 f"listener {self.port} 127.0.0.1\n{auth}persistence false\nlog_dest none\n"
-                "set_tcp_nodelay true\n",
+                f"set_tcp_nodelay {'true' if self.tcp_nodelay else 'false'}\n",
                 encoding="utf-8",
             )
             exe = shutil.which("mosquitto")
@@ -105,7 +109,7 @@ class LocalBroker:
                 stderr=subprocess.DEVNULL,
                 preexec_fn=_die_with_parent,
             )
-            await _wait_port(self.port)
+            await wait_port(self.port)
         else:
             from amqtt.broker import Broker
 
@@ -121,7 +125,7 @@ class LocalBroker:
                     }
                 )
             await self._amqtt.start()
-            await _wait_port(self.port)
+            await wait_port(self.port)
 
     async def stop(self) -> None:
         if self._proc is not None:

@@ -32,7 +32,7 @@ from plc_runtime.logging_setup import configure_logging
 from plc_runtime.recorder import read_recording
 from plc_runtime.service import Service
 
-from .broker import LocalBroker, _wait_port, free_port
+from .broker import LocalBroker, free_port, wait_port
 from .scenarios import THESIS_COMPENSATORS, thesis_params
 
 SCENARIO = ("kano", "undershoot", {"S": 45.0, "J": 15.0})
@@ -169,7 +169,7 @@ async def _demo(args: argparse.Namespace) -> int:
     )
     service: Service | None = None
     try:
-        await _wait_port(modbus_port, timeout=30)
+        await wait_port(modbus_port, timeout=30)
         async with LocalBroker() as broker:
             print(
                 f"demo: simulated rig on 127.0.0.1:{modbus_port} ({speed:g}x real time), "
