@@ -61,7 +61,11 @@ async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
         async with aiomqtt.Client("127.0.0.1", broker.port) as op:
             await op.subscribe(f"{PREFIX}/#", qos=1)
             listener = asyncio.create_task(_collect(op, store))
+            # the MQTT plumbing is the point here (the envelope is tested in test_tuning): an
+            # envelope no tank level can leave, so no rollback depends on the scan at which the
+            # command reaches the free-running lockstep loop
             options = {
+                "max_error_cm": 40.0,
                 "population": 5,
                 "generations": 1,
                 "window_scans": 60,
@@ -88,7 +92,8 @@ async def test_tune_over_mqtt_reports_progress_applies_the_result_and_cancels(
             busy = await _wait(store, "reply", lambda d: d.get("id") == "c1")
             assert not busy["ok"] and "tune_cancel" in busy["reason"]
             result = await _wait(store, "tune/result", lambda d: d.get("run_id") == "t1")
-            assert result["status"] == "done" and result["evaluations"] == 10
+            assert result["status"] == "done", result.get("reason")
+            assert result["evaluations"] == 10
             progress = store["tune/progress"]
             assert {"generation", "evaluations", "best_score", "eta_wall_s"} <= set(progress[-1])
             assert Path(result["history_file"]).exists() and Path(result["plot_file"]).exists()
