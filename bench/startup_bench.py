@@ -11,8 +11,10 @@ and the same way, is ``python -c pass`` (the interpreter's own start). Measured:
 * one default DE tuning from the CLI: the ``elapsed_s`` it reports (aim: <= 0.15 s) and its
   ``startup_s`` (scipy and the loop kernel loaded before the tuning's clock starts);
 * ``sim-rig study --table --out DIR`` (the 16-seed ensemble) and ``--table --seeds 1`` (the
-  table the aim was set for): wall time of the process (aim: <= 5 s), and the times it reports:
-  its rows, the Chapter 2 (moves family) rows, the PNGs.
+  table the aim was set for): wall time of the process (aim: <= 5 s), the median of
+  :data:`TABLE_REPEATS` runs, and the times that run reports: its rows, the Chapter 2 (moves
+  family) rows, and the wait for the PNGs after the rows (a second process draws them while
+  the rows run: sim_rig/grid_painter.py).
 
 The numba cache is the user's (``~/.cache/tankrig-numba``), warmed first by
 ``sim_rig.loop.warm_jit`` as ``make install`` does, so no figure includes a compilation.
@@ -47,6 +49,8 @@ HELP_TARGET_S = 0.3
 RUN_TARGET_S = 1.0
 DE_TARGET_S = 0.15
 TABLE_TARGET_S = 5.0
+#: runs of each table command (each ~5 s; the figure is the median)
+TABLE_REPEATS = 3
 
 
 #: where the bench compiles bytecode when Python may not write it (PYTHONDONTWRITEBYTECODE)
@@ -155,8 +159,12 @@ def _table(name: str, extra: list[str], out_dir: Path, base: float) -> Entry:
     issue 26's figures) as one process, with the parts it reports: its rows, the moves rows
     and the PNGs."""
     args = ["-m", "sim_rig.cli", "study", "--table", *extra, "--json", "--out", str(out_dir)]
-    wall, out = _timed(args)
-    cpu = LAST_CPU[0]
+    runs = []
+    for _ in range(TABLE_REPEATS):  # the run of median wall time, with what it reported
+        wall, out = _timed(args)
+        runs.append((wall, LAST_CPU[0], out))
+    runs.sort(key=lambda r: r[0])
+    wall, cpu, out = runs[len(runs) // 2]
     md = (out_dir / "table.md").read_text(encoding="utf-8")
     m = re.search(r"Ran in ([0-9.]+) s", md)
     family = float(m.group(1)) if m else float("nan")
@@ -174,13 +182,16 @@ def _table(name: str, extra: list[str], out_dir: Path, base: float) -> Entry:
             plots_s=plots,
             cpu_s=round(cpu, 3),
             seeds=len(got["ensemble"]["seeds"]),
+            repeats=TABLE_REPEATS,
+            walls_s=[round(r[0], 3) for r in runs],
             bytecode=BYTECODE[0],
         ),
         target=f"<= {TABLE_TARGET_S:g} s",
         meets_target=wall <= TABLE_TARGET_S,
         note=f"sim-rig study --table {' '.join(extra)} (rows and PNGs): {wall:.1f} s (CPU "
         f"{cpu:.1f} s); Table 7.9 rows {rows:.2f} s, the moves-family rows {family:.2f} s, "
-        f"the {len(got['plots'])} PNGs {plots:.2f} s",
+        f"then the wait for the {len(got['plots'])} PNGs (drawn meanwhile in a second "
+        f"process) {plots:.2f} s; median of {TABLE_REPEATS} runs",
     )
 
 

@@ -47,5 +47,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(module.run(args))
 
 
+def entry() -> None:
+    """The ``sim-rig`` console script (and ``python -m sim_rig.cli``)."""
+    from plc_runtime.cli.process import run_as_process
+
+    run_as_process(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -279,6 +279,10 @@ class Ensemble:
     seeds: list[int]
     runs: dict[tuple[str, str], list[StudyResult]]
     first: list[StudyResult]  # the first seed's results (with traces, for the figures)
+    # cell statistics already computed: the report asks for the same cell several times
+    _stats: dict[tuple[str, str, str], CellStats] = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def values(self, compensator: str, scenario: str, column: str) -> np.ndarray:
         return np.array(
@@ -286,14 +290,19 @@ class Ensemble:
         )
 
     def stats(self, compensator: str, scenario: str, column: str) -> CellStats:
-        return cell_stats(self.values(compensator, scenario, column))
+        key = (compensator, scenario, column)
+        if key not in self._stats:
+            self._stats[key] = cell_stats(self.values(compensator, scenario, column))
+        return self._stats[key]
 
     def medians(self) -> list[StudyResult]:
         """One result per cell whose percentages and raw metrics are the per-seed medians (for
         the Table 7.9/7.10 renderings of :mod:`sim_rig.report`)."""
         out = []
-        for (comp, scenario), rs in self.runs.items():
-            pct = {c: self.stats(comp, scenario, c).median for c in rs[0].percentages}
+        for rs in self.runs.values():
+            columns = list(rs[0].percentages)
+            per_seed = np.array([[r.percentages[c] for c in columns] for r in rs], dtype=float)
+            pct = dict(zip(columns, _finite_medians(per_seed), strict=True))
             out.append(
                 dataclasses.replace(
                     rs[0],
@@ -305,6 +314,16 @@ class Ensemble:
                 )
             )
         return out
+
+
+def _finite_medians(per_seed: np.ndarray) -> list[float]:
+    """Per column (seeds in rows), the median of its finite values, as :func:`cell_stats`
+    gives it (NaN where none is finite), for every column at once."""
+    x = np.where(np.isfinite(per_seed), per_seed, np.nan)
+    out = np.full(x.shape[1], np.nan)
+    some = np.isfinite(x).any(axis=0)
+    out[some] = np.nanmedian(x[:, some], axis=0)
+    return [float(v) for v in out]
 
 
 def _median_dict(rows: list[dict[str, float]]) -> dict[str, float]:

@@ -16,6 +16,7 @@ Cheap to draw (``sim-rig study --table`` draws 13 grids of 8 panels; issue 26):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +118,30 @@ def plot_run(
     return out
 
 
+@dataclass(frozen=True)
+class PanelWindow:
+    """What one grid panel shows: a run's name and the last part of its SP, PV and stem (the
+    first row of its traces), from sample ``start`` on."""
+
+    name: str
+    dt: float
+    start: int
+    sp: Array
+    pv: Array
+    stem: Array
+
+    @property
+    def time_s(self) -> Array:
+        return (self.start + np.arange(self.pv.size, dtype=np.float64)) * self.dt
+
+    @staticmethod
+    def of(name: str, tr: Traces, last_s: float) -> PanelWindow:
+        start = max(0, tr.n - int(last_s / tr.dt))
+        return PanelWindow(
+            name, tr.dt, start, tr.sp[0, start:], tr.pv[0, start:], tr.stem[0, start:]
+        )
+
+
 class GridFigure:
     """Up to ``panels`` scenario panels (PV and SP on the left axis, 0-30 cm; stem position on
     the right, 0-100 %), :data:`GRID_COLS` a row: built once, drawn as many grids as needed."""
@@ -173,28 +198,39 @@ class GridFigure:
     ) -> Path:
         """One panel per run, the last ``last_s`` of its traces; a dashed line at ``switch_s``
         (the compensator switched on). Panels beyond the runs are left blank."""
-        if len(runs) > len(self.axes):
-            raise ValueError(f"{len(runs)} runs for a grid of {len(self.axes)} panels")
-        key: list[Any] = [len(runs)]
+        return self.draw_windows(
+            [PanelWindow.of(n, tr, last_s) for n, tr in runs], path, title, switch_s
+        )
+
+    def draw_windows(
+        self,
+        windows: list[PanelWindow],
+        path: Path | str,
+        title: str,
+        switch_s: float | None = None,
+    ) -> Path:
+        """:meth:`draw` of runs already cut to their shown windows."""
+        if len(windows) > len(self.axes):
+            raise ValueError(f"{len(windows)} runs for a grid of {len(self.axes)} panels")
+        key: list[Any] = [len(windows)]
         for k, (ax, ax2, pv, sp, stem, switch) in enumerate(self.axes):
-            ax.set_visible(k < len(runs))
-            ax2.set_visible(k < len(runs))
-            if k >= len(runs):
+            ax.set_visible(k < len(windows))
+            ax2.set_visible(k < len(windows))
+            if k >= len(windows):
                 continue
-            name, tr = runs[k]
-            start = max(0, tr.n - int(last_s / tr.dt))
-            t = tr.time_s[start:]
+            w = windows[k]
+            t = w.time_s
             bins = _bins(self.fig, GRID_DPI, GRID_COLS)
-            pv.set_data(*envelope(t, tr.pv[0, start:], bins))
-            sp.set_data(*envelope(t, tr.sp[0, start:], bins))
-            stem.set_data(*envelope(t, tr.stem[0, start:], bins))
+            pv.set_data(*envelope(t, w.pv, bins))
+            sp.set_data(*envelope(t, w.sp, bins))
+            stem.set_data(*envelope(t, w.stem, bins))
             span = float(t[-1] - t[0]) if t.size > 1 else 1.0
             xlim = (t[0] - X_MARGIN * span, t[-1] + X_MARGIN * span)
             ax.set_xlim(*xlim)
             switch.set_visible(switch_s is not None and switch_s >= t[0])
             switch.set_xdata([switch_s, switch_s])
-            ax.set_title(name, fontsize=10)
-            key += [name, *xlim]
+            ax.set_title(w.name, fontsize=10)
+            key += [w.name, *xlim]
         self._title.set_text(title)
         canvas = self.fig.canvas
         front = self._foreground()
@@ -220,13 +256,19 @@ class GridFigure:
         self._plt.close(self.fig)
 
 
+#: zlib level of the PNGs: 1 writes a grid about 4x faster than PIL's default 6, the file ~1.5x
+#: larger (measured on the table's grids; the pixels are the same, PNG is lossless)
+PNG_COMPRESS_LEVEL = 1
+
+
 def _write_png(canvas: Any, path: Path) -> None:
-    """The canvas' pixels as they are (no redraw) to a PNG, as ``savefig`` writes it."""
+    """The canvas' pixels as they are (no redraw) to a PNG, as ``savefig`` writes it (but for
+    the zlib level, :data:`PNG_COMPRESS_LEVEL`)."""
     from PIL import Image
 
     w, h = canvas.get_width_height()
     Image.frombuffer("RGBA", (w, h), canvas.buffer_rgba(), "raw", "RGBA", 0, 1).save(
-        path, format="png", dpi=(GRID_DPI, GRID_DPI)
+        path, format="png", dpi=(GRID_DPI, GRID_DPI), compress_level=PNG_COMPRESS_LEVEL
     )
 
 

@@ -13,10 +13,12 @@ from typing import Any
 
 from plc_runtime.blocks import COMPENSATORS, BlockParamError
 
+from .ensemble import Ensemble
+from .grid_painter import GridPainter
 from .loop import LoopSpec, Traces
 from .moves_study import MOVES_FAMILY, PHASE_S, moves_markdown, moves_table
 from .plant import TankParams, TransmitterParams
-from .plots import GridFigure, plot_run
+from .plots import plot_run
 from .progress import Progress
 from .report import (
     LABELS,
@@ -35,7 +37,7 @@ from .scenarios import (
     thesis_params,
 )
 from .study import StudyResult, StudySettings, compare, prepare_tuning, retune_pi, tune
-from .study_table import add_table_options, run_table, sections
+from .study_table import add_table_options, run_table, sections, table_panels
 
 
 def parse_param(text: str) -> tuple[str, Any]:
@@ -398,56 +400,66 @@ def _runs(rows: list[Any], compensator: str) -> list[tuple[str, Traces]]:
 def _run_table(args: argparse.Namespace, settings: StudySettings) -> int:
     from plc_runtime.blocks.jit import load
 
-    load()  # thousands of batch runs: compiled from the first (not JIT_MIN_WORK steps of Python)
-    t0 = time.perf_counter()
-    progress = Progress("table", enabled=None if not args.json else False)
-    bound = dataclasses.replace(
-        settings, stiction_options={**settings.stiction_options, **BOUND_RULE}
-    )
-    ensemble = run_table(args, settings, bound, progress)
-    results = ensemble.default.first  # the first seed, with traces for the figures
-    medians, alternative = ensemble.default.medians(), ensemble.bound.medians()
-    elapsed = time.perf_counter() - t0
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    t1 = time.perf_counter()
-    family = [] if ensemble.subset else moves_table(settings, keep_traces=True)
-    family_s = time.perf_counter() - t1
-    grids = {c: _runs(results, c) for c in ("none", *THESIS_COMPENSATORS)}
-    grids.update({c: _runs(family, c) for c in MOVES_FAMILY})
-    t2 = time.perf_counter()
-    # one figure, laid out once, draws every grid (sim_rig/plots.py)
-    grid = GridFigure(max((len(v) for v in grids.values()), default=0))
-    pngs = []
-    for comp in ("none", *THESIS_COMPENSATORS):
-        runs = grids[comp]
-        if not runs:
-            continue
-        pngs.append(
-            grid.draw(
-                runs,
-                out / f"{comp}.png",
-                f"{LABELS[comp]} (thesis Chapter 7 parameters, seed {settings.seed}); "
-                "dashed: compensator on",
-                switch_s=settings.settle_s,
-            )
+    # a second process draws the figures while this one runs (sim_rig/grid_painter.py); it
+    # starts first, so that it imports matplotlib while this one loads its kernels
+    painter = GridPainter(table_panels(args))
+    try:
+        load()  # thousands of batch runs: compiled from the first (not JIT_MIN_WORK steps)
+        t0 = time.perf_counter()
+        progress = Progress("table", enabled=None if not args.json else False)
+        bound = dataclasses.replace(
+            settings, stiction_options={**settings.stiction_options, **BOUND_RULE}
         )
-    for comp in MOVES_FAMILY:
-        runs = grids[comp]
-        if not runs:
-            continue
-        pngs.append(
-            grid.draw(
-                runs,
-                out / f"{comp}.png",
-                f"{LABELS[comp]} (S, J as injected); dashed: compensator on; "
-                f"SP step at +{PHASE_S:.0f} s, load step at +{2 * PHASE_S:.0f} s",
-                switch_s=settings.settle_s,
-                last_s=3 * PHASE_S + 300.0,
-            )
+        family: list[Any] = []
+        family_s = queue_s = 0.0
+
+        def moves(subset: bool) -> None:
+            """The moves family (not for a narrowed table): run, and its grids queued."""
+            nonlocal family, family_s
+            t1 = time.perf_counter()
+            out.mkdir(parents=True, exist_ok=True)
+            family = [] if subset else moves_table(settings, keep_traces=True)
+            for comp in MOVES_FAMILY:
+                if runs := _runs(family, comp):
+                    painter.draw(
+                        runs,
+                        out / f"{comp}.png",
+                        f"{LABELS[comp]} (S, J as injected); dashed: compensator on; "
+                        f"SP step at +{PHASE_S:.0f} s, load step at +{2 * PHASE_S:.0f} s",
+                        switch_s=settings.settle_s,
+                        last_s=3 * PHASE_S + 300.0,
+                    )
+            family_s = time.perf_counter() - t1
+
+        def thesis(default: Ensemble) -> None:
+            """Table 7.9's grids (the first seed, with traces) queued."""
+            nonlocal queue_s
+            t1 = time.perf_counter()
+            for comp in ("none", *THESIS_COMPENSATORS):
+                if runs := _runs(default.first, comp):
+                    painter.draw(
+                        runs,
+                        out / f"{comp}.png",
+                        f"{LABELS[comp]} (thesis Chapter 7 parameters, seed {settings.seed}); "
+                        "dashed: compensator on",
+                        switch_s=settings.settle_s,
+                    )
+            queue_s = time.perf_counter() - t1
+
+        ensemble = run_table(args, settings, bound, progress, before=moves, between=thesis)
+        medians, alternative = ensemble.default.medians(), ensemble.bound.medians()
+        elapsed = time.perf_counter() - t0 - family_s - queue_s  # the two ensembles' runs
+        t2 = time.perf_counter()
+        pngs = painter.finish()
+        plots_s = time.perf_counter() - t2  # the wait for the figures after the runs
+    finally:
+        painter.close()
+    if painter.failure:
+        print(
+            f"note: figures drawn in this process ({painter.failure.splitlines()[-1]})",
+            file=sys.stderr,
         )
-    grid.close()
-    plots_s = time.perf_counter() - t2
     md = _table_markdown(medians, alternative, settings, elapsed, ensemble.seeds)
     extra_md, extra_json = sections(ensemble, settings)
     family_md = (

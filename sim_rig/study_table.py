@@ -86,8 +86,12 @@ def run_table(
     settings: StudySettings,
     bound: StudySettings,
     progress: Callable[[int, int], None] | None = None,
+    before: Callable[[bool], None] | None = None,
+    between: Callable[[Ensemble], None] | None = None,
 ) -> TableRun:
-    """The default and bound-rule ensembles (validated options first)."""
+    """The default and bound-rule ensembles (validated options first). ``before(subset)`` is
+    called once the options are valid, ``between(default)`` after the first ensemble (the
+    figures are drawn from them in a second process while the runs go on)."""
     seeds = seeds_from(settings.seed, args.seeds)
     scenarios = _names(args.table_scenarios)
     compensators = _names(args.table_compensators)
@@ -105,10 +109,21 @@ def run_table(
         return lambda done, total: progress(offset * n + done, 2 * n)
 
     scs, comps = scenarios or None, compensators or None
+    if before is not None:
+        before(subset)
     default = run_thesis_ensemble(settings, seeds, scs, comps, progress=part(0))
+    if between is not None:
+        between(default)
     alt = run_thesis_ensemble(bound, seeds, scs, comps, progress=part(1))
     fidelity = bool(args.fidelity) and not subset
     return TableRun(seeds, subset, default, alt, lags if fidelity else [], fidelity)
+
+
+def table_panels(args: argparse.Namespace) -> int:
+    """Panels of the table's grids: its scenarios (every rig scenario when not narrowed)."""
+    from .scenarios import CASES, RIG_MODELS
+
+    return len(_names(args.table_scenarios)) or len(RIG_MODELS) * len(CASES)
 
 
 def _check_names(scenarios: list[str], compensators: list[str]) -> None:

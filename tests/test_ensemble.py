@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -102,6 +103,32 @@ def test_run_ensemble_runs_each_seed_and_keeps_traces_of_the_first() -> None:
         StudySettings(settle_s=300.0, run_s=200.0, seed=5),
     )[0]
     assert values[1] == direct.percentages["Var%"]
+
+
+def test_medians_are_each_cells_finite_median_and_stats_are_kept() -> None:
+    """``medians`` takes every column's median at once; it must be what ``cell_stats`` says per
+    cell, non-finite seeds left out, and a column with no finite seed NaN."""
+    from sim_rig.ensemble import Ensemble
+
+    base = thesis_table(SHORT, False, ["kano/undershoot"], ["knocker"])[0]
+    columns = {
+        "Var%": [3.0, float("nan"), 1.0, 7.0],
+        "ISE%": [float("inf"), 2.0, -1.0, 5.0],
+        "E%": [float("nan")] * 4,
+    }
+    rs = [
+        dataclasses.replace(base, percentages={c: v[k] for c, v in columns.items()})
+        for k in range(4)
+    ]
+    ens = Ensemble([0, 1, 2, 3], {(base.compensator, base.scenario): rs}, rs)
+    (med,) = ens.medians()
+    for c, v in columns.items():
+        want = cell_stats(v).median
+        got = med.percentages[c]
+        assert (math.isnan(want) and math.isnan(got)) or got == want, c
+    st = ens.stats(base.compensator, base.scenario, "Var%")
+    assert ens.stats(base.compensator, base.scenario, "Var%") is st  # computed once
+    assert st.median == 3.0
 
 
 def _study(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:

@@ -1,5 +1,5 @@
 """``python -m plc_runtime.cli``: the same as the ``plc-runtime`` command."""
 
-from plc_runtime.cli.main import main
+from plc_runtime.cli.main import entry
 
-raise SystemExit(main())
+entry()

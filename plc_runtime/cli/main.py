@@ -236,5 +236,12 @@ def _cmd_demo(argv: list[str]) -> int:
     os.execv(sys.executable, [sys.executable, "-m", "sim_rig.cli", "rig-demo", *argv])
 
 
+def entry() -> None:
+    """The ``plc-runtime`` console script (and ``python -m plc_runtime.cli``)."""
+    from plc_runtime.cli.process import run_as_process
+
+    run_as_process(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
