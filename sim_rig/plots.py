@@ -229,7 +229,9 @@ class GridFigure:
             ax.set_xlim(*xlim)
             switch.set_visible(switch_s is not None and switch_s >= t[0])
             switch.set_xdata([switch_s, switch_s])
-            ax.set_title(w.name, fontsize=10)
+            # y given: matplotlib then skips placing the title clear of top ticks (there are
+            # none; the same pixels, a fifth of a background drawing saved)
+            ax.set_title(w.name, fontsize=10, y=1.0)
             key += [w.name, *xlim]
         self._title.set_text(title)
         canvas = self.fig.canvas
