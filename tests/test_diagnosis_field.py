@@ -231,11 +231,14 @@ def test_a_two_hour_dcs_export_with_a_mode_column_end_to_end(
     doc = _strict(capsys.readouterr().out)
     assert doc["loop_type"] == g.loop_type and doc["loop_type_source"] == "given"
     assert doc["verdict"] in ("stiction", "no stiction", "inconclusive")
-    assert doc["quality"]["manual"]["samples"] > 0  # the MODE column reached the quality step
+    manual = doc["quality"]["manual"]["samples"]
+    assert manual > 0  # the MODE column reached the quality step
     assert cli.main(base) == 0  # without --mode and --loop-type: guessed, still strict JSON
     doc = _strict(capsys.readouterr().out)
     assert doc["loop_type_source"] == "guessed from the data"
-    assert doc["quality"]["manual"]["samples"] == 0
+    assert doc["quality"]["manual"]["samples"] == manual  # MODE found by its name
+    assert cli.main([*base, "--mode", "none"]) == 0
+    assert _strict(capsys.readouterr().out)["quality"]["manual"]["samples"] == 0
 
 
 def test_the_cli_reads_the_loop_tag_from_the_column_headers_or_from_tag(

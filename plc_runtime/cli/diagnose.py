@@ -19,6 +19,9 @@ from typing import Any
 RECORDING_COLUMNS = {"time": "time_s", "sp": "sp_cm", "pv": "pv_cm", "op": "op_pct"}
 BIG_FILE = 10_000_000  # bytes: say that a long read has started
 LOOP_TYPES = ("flow", "level", "pressure", "temperature", "analyser", "auto")
+# the same tuple as plc_runtime.screening.sources' (that module imports numpy and pydantic:
+# --help does not); tests/test_diagnosis_mode_column.py holds them equal
+DEFAULT_AUTO_VALUES = ("auto", "automatic", "aut", "cas", "cascade", "casc", "rcas", "bcas")
 
 
 class CsvError(ValueError):
@@ -45,11 +48,17 @@ def add_diagnose_parser(sub: argparse._SubParsersAction) -> None:  # type: ignor
     p.add_argument("--pv", default=None, help="process variable column (default pv_cm)")
     p.add_argument("--op", default=None, help="controller output column in %% (default op_pct)")
     p.add_argument("--dt", type=float, default=None, help="sample time in s (instead of --time)")
-    p.add_argument("--mode", default=None, help="mode column (automatic/manual)")
+    p.add_argument(
+        "--mode",
+        default=None,
+        help="mode column (automatic/manual); default: a column named MODE or TAG.MODE if its "
+        "values are known ones; 'none': no mode column",
+    )
     p.add_argument(
         "--auto-values",
-        default="auto,automatic,cas,cascade",
-        help="mode values meaning automatic, comma-separated (default auto,automatic,cas,cascade)",
+        default=",".join(DEFAULT_AUTO_VALUES),
+        help="mode values meaning automatic, comma-separated, case-blind (default "
+        f"{','.join(DEFAULT_AUTO_VALUES)})",
     )
     p.add_argument(
         "--loop-type", choices=LOOP_TYPES, default="auto", help="loop type (default auto)"
@@ -116,12 +125,13 @@ def run_diagnose(args: argparse.Namespace) -> int:
 def _template(args: argparse.Namespace) -> Any:
     from plc_runtime.screening.sources import Columns, LoopSpec
 
+    no_mode = args.mode is not None and args.mode.strip().lower() == "none"
     cols = Columns(
         time=args.time or RECORDING_COLUMNS["time"],
         sp=args.sp or RECORDING_COLUMNS["sp"],
         pv=args.pv or RECORDING_COLUMNS["pv"],
         op=args.op or RECORDING_COLUMNS["op"],
-        mode=args.mode,
+        mode=None if no_mode else args.mode,
     )
     auto = tuple(a.strip() for a in args.auto_values.split(",") if a.strip())
     return LoopSpec(
@@ -133,6 +143,7 @@ def _template(args: argparse.Namespace) -> Any:
         auto_values=auto,
         max_rows=args.max_rows,
         last_s=args.last,
+        find_mode=not no_mode,
     )
 
 

@@ -12,6 +12,7 @@ import csv
 import glob
 import hashlib
 import json
+import re
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -22,13 +23,22 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from .tables import DEFAULT_MAX_ROWS, LoopFileError, Table, read_table
+from .tables import DEFAULT_MAX_ROWS, LoopFileError, Table, read_header, read_table
 from .timebase import TimebaseError, parse_times, to_grid
 
 Array = NDArray[np.float64]
 LoopType = Literal["flow", "level", "pressure", "temperature", "analyser", "auto"]
 LOOP_FILE_SUFFIXES = (".csv", ".parquet", ".pq")
-DEFAULT_AUTO_VALUES = ("auto", "automatic", "cas", "cascade")
+#: mode values that mean the controller is in automatic (compared case-blind): automatic, cascade,
+#: remote cascade (a supervisory set-point) and Honeywell's backup cascade, as DCS exports spell
+#: them (Yokogawa AUT/CAS/RCAS, Emerson DeltaV and Honeywell AUTO/CAS, ...)
+DEFAULT_AUTO_VALUES = ("auto", "automatic", "aut", "cas", "cascade", "casc", "rcas", "bcas")
+#: mode values that mean not in automatic: manual, initialisation/local override, out of
+#: service, remote output (a supervisor sets the OP), tracking, primary direct
+MANUAL_VALUES = ("man", "manual", "iman", "lo", "oos", "o/s", "rout", "trk", "track", "prd")
+#: a mode column found by its name is used when at least this share of its non-empty cells are
+#: known values (automatic or manual): a column of codes we cannot read masks nothing
+KNOWN_MODE_SHARE = 0.95
 
 
 class SourceError(ValueError):
@@ -57,6 +67,8 @@ class LoopSpec:
     last_s: float | None = None
     # a long table's loop: its rows, already split out (time, sp, pv, op[, mode] as lists)
     rows: dict[str, Any] | None = None
+    # with no mode column named: look for one by its name (find_mode_column)
+    find_mode: bool = True
     error: str | None = None  # known bad before loading (e.g. an unreadable long table)
 
     def fingerprint(self, settings: dict[str, Any]) -> str:
@@ -100,6 +112,52 @@ def _mode_mask(cells: list[str], auto_values: tuple[str, ...]) -> NDArray[np.boo
     return np.fromiter((c.strip().lower() in auto for c in cells), dtype=bool, count=len(cells))
 
 
+def _words(name: str) -> list[str]:
+    return [w for w in re.split(r"[.\s_:/\-]+", name.strip().lower()) if w]
+
+
+def find_mode_column(header: list[str], pv: str) -> tuple[str | None, str | None]:
+    """A mode column by its name, and a note when there is one or more.
+
+    A name whose last word is ``mode`` (``MODE``, ``21FIC1034.MODE``, ``fic101_mode``) or
+    ends in ``mode actual`` (DeltaV's ``MODE.ACTUAL``). Of several, the one whose other words
+    are the PV column's (``21FIC1034.MODE`` beside ``21FIC1034.PV``); if that does not decide,
+    none (the note says to give ``--mode``)."""
+
+    def is_mode(name: str) -> bool:
+        w = _words(name)
+        return bool(w) and (w[-1] == "mode" or w[-2:] == ["mode", "actual"])
+
+    found = [h for h in header if is_mode(h) and h != pv]
+    if not found:
+        return None, None
+    if len(found) > 1:
+        stem = _words(pv)[:-1]
+        same = [h for h in found if [w for w in _words(h) if w not in ("mode", "actual")] == stem]
+        if len(same) != 1:
+            names = ", ".join(found)
+            return None, f"several mode columns ({names}); none used: give --mode"
+        found = same
+    return found[0], f"mode column {found[0]} (found by its name)"
+
+
+def _readable_mode(cells: list[str], auto_values: tuple[str, ...], column: str) -> str | None:
+    """None when a found mode column can be read, else the note why it is not used."""
+    known = {a.strip().lower() for a in auto_values} | set(MANUAL_VALUES)
+    values = [c.strip().lower() for c in cells if c.strip()]
+    if not values:
+        return f"mode column {column} is empty; not used"
+    share = sum(v in known for v in values) / len(values)
+    if share >= KNOWN_MODE_SHARE:
+        return None
+    odd = sorted({v for v in values if v not in known})
+    shown = ", ".join(odd[:5]) + (", ..." if len(odd) > 5 else "")
+    return (
+        f"mode column {column}: values not understood ({shown}); not used (give --mode "
+        "and --auto-values to use it)"
+    )
+
+
 def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> LoopData:
     """Read, clean and grid one loop; raises :class:`LoopFileError` with a one-line reason."""
     if spec.error:
@@ -119,9 +177,19 @@ def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> 
         text: dict[str, str] = {}
         if tcol is not None:
             text["time"] = tcol
-        if c.mode is not None:
-            text["mode"] = c.mode
+        mode_col, mode_note = c.mode, None
+        if mode_col is None and spec.find_mode:
+            mode_col, mode_note = find_mode_column(read_header(Path(spec.path)), c.pv)
+        if mode_col is not None:
+            text["mode"] = mode_col
         tab = read_table(Path(spec.path), numeric, text, max_rows=spec.max_rows, progress=progress)
+        if c.mode is None and "mode" in tab.text:  # found, not named: used only if readable
+            why = _readable_mode(tab.text["mode"], spec.auto_values, str(mode_col))
+            if why is not None:
+                mode_note = why
+                del tab.text["mode"]
+        if mode_note is not None:
+            tab.notes.append(mode_note)
     if tab.n_rows == 0:
         raise LoopFileError(f"{spec.path}: no data rows")
     notes = list(tab.notes)
@@ -152,7 +220,15 @@ def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> 
         raise LoopFileError(f"{spec.path}: no usable PV or OP samples")
     flags = list(g.flags)
     if auto is not None and not auto.any():
-        notes.append("the loop is never in automatic mode")
+        seen = sorted({v.strip() for v in tab.text.get("mode", []) if v.strip()})[:5]
+        notes.append(
+            "the loop is never in automatic mode"
+            + (
+                f" (mode values: {', '.join(seen)}; automatic: {', '.join(spec.auto_values)})"
+                if seen
+                else ""
+            )
+        )
         flags.append("manual")
     from plc_runtime.diagnosis.looptype import find_tag
 

@@ -204,6 +204,24 @@ def _sanitise(t: Table, path: Path) -> None:
         t.notes.append(f"{absurd} values beyond +-{ABSURD:g} (treated as bad samples)")
 
 
+def read_header(path: Path) -> list[str]:
+    """The column names of a loop file (a CSV's first row, a Parquet file's schema), to look
+    for a column no option named (the mode); ``[]`` when they cannot be read (the read of the
+    columns asked for then says why)."""
+    if path.suffix.lower() in (".parquet", ".pq"):
+        try:
+            import pyarrow.parquet as pq
+
+            return list(pq.ParquetFile(path).schema_arrow.names)
+        except Exception:  # read_parquet reports it, with its reason
+            return []
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            return [h.strip() for h in next(csv.reader(fh), [])]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
+
+
 def read_table(
     path: Path,
     numeric: dict[str, str],
