@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from plc_runtime.diagnosis import DiagnosisSettings, diagnose
+from plc_runtime.diagnosis import DiagnosisSettings, diagnose, limit_cycle_decides
 from plc_runtime.diagnosis.verdict import (
     FEATURES,
     Vote,
@@ -180,8 +180,12 @@ def rescore(rows: list[dict[str, Any]], guessed_rule: bool = True) -> list[dict[
         cls = row_class(r)
         index = stiction_index(f, cls)
         guessed = r.get("loop_type_source") == "guessed from the data"
-        lc_decide = f["oscillating"] and (
-            r["loop_type_found"] == "level" or (guessed and guessed_rule)
+        lc_decide = limit_cycle_decides(
+            bool(f["oscillating"]),
+            float(r.get("period_samples") or 0.0),
+            float(r.get("cycles") or 0.0),
+            bool(r.get("integrating", r["loop_type_found"] == "level")),
+            guessed and guessed_rule,
         )
         lc = votes if lc_decide else None
         verdict, _ = decide(index, method_decisions(f, votes), bool(f["oscillating"]), lc, cls)

@@ -50,6 +50,29 @@ from .verdict import (
 )
 
 MIN_SAMPLES = 64
+#: the published limit-cycle tests (Horch, He's curve fit, Choudhury's bicoherence) overrule the
+#: index only on a cycle resolved as in the data they were shown on: at least this many samples
+#: a period (fewer: a sampled sine is a few straight segments, which the curve fit reads as a
+#: triangle) and this many periods in the window (the bicoherence's segments, a stable ACF)
+LC_MIN_PERIOD_SAMPLES = 50.0
+LC_MIN_CYCLES = 15.0
+
+
+def limit_cycle_decides(
+    oscillating: bool, period_samples: float, cycles: float, integrating: bool, guessed: bool
+) -> bool:
+    """Whether the limit-cycle tests decide the verdict (when they are not tied) instead of
+    the index: on an oscillating window of an integrating loop, or of a loop whose type is
+    only guessed from the data (the rig's tank, whose process "auto" may misjudge), if the
+    cycle is resolved (:data:`LC_MIN_PERIOD_SAMPLES`, :data:`LC_MIN_CYCLES`). Without that
+    condition the rule cost false positives on the generated families: train dcs10 untagged
+    13.1 % instead of 5.6 %, for 2.6 % more detected (docs/diagnosis.md)."""
+    return (
+        oscillating
+        and (integrating or guessed)
+        and period_samples >= LC_MIN_PERIOD_SAMPLES
+        and cycles >= LC_MIN_CYCLES
+    )
 
 
 class DiagnosisSettings(BaseModel):
@@ -278,11 +301,13 @@ def diagnose(
     cls = loop_class(lt, lt_src)
     index = stiction_index(feats, cls)
     decisions = method_decisions(feats, votes)
-    # the limit-cycle tests decide (when not tied) on an integrating loop's oscillating window,
-    # and on any oscillating window whose loop type is only guessed from the data (the rig's
-    # tank, whose process "auto" may misjudge; on the generated families without tags this
-    # rule costs false positives: docs/diagnosis.md)
-    lc_decide = osc.oscillating and (integrating or lt_src == "guessed from the data")
+    lc_decide = limit_cycle_decides(
+        osc.oscillating,
+        osc.period_s / dt if osc.oscillating else 0.0,
+        osc.cycles,
+        integrating,
+        lt_src == "guessed from the data",
+    )
     verdict, reason = decide(index, decisions, osc.oscillating, votes if lc_decide else None, cls)
     ident = None
     if st.quantify and (osc.oscillating or episodes.episodes >= st.min_episodes_to_quantify):

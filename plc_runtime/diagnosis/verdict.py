@@ -19,7 +19,9 @@ stiction; in between the
 method decisions (:func:`method_decisions`, thresholds also from the train split) are read: if
 one says stiction and another no stiction the evidence conflicts (``inconclusive``), otherwise
 the verdict is "no stiction" (weak evidence). On an oscillating window of an *integrating*
-loop the published limit-cycle tests (Horch, He, Choudhury) decide when they are not tied: the
+loop whose cycle is resolved (``limit_cycle_decides`` in the package: >= 50 samples a period,
+>= 15 periods) the published limit-cycle tests (Horch, He, Choudhury) decide when they are not
+tied: the
 generated level families hold too few sticky limit cycles to weigh them (the fitted curve-fit
 weight came out negative there), while on the rig's integrating tank they were validated by the
 sweep (docs/diagnosis.md); a tie falls back to the index. :func:`plc_runtime.diagnosis.diagnose`
