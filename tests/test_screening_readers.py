@@ -115,11 +115,40 @@ def test_parse_times_epoch_and_iso() -> None:
     assert iso[1] - iso[0] == 10.0 and np.isnan(iso[2])
 
 
-def test_non_increasing_time_is_refused(tmp_path: Path) -> None:
+def test_decreasing_time_is_refused_and_a_repeated_row_dropped(tmp_path: Path) -> None:
     rows = _loop_rows(100)
-    rows[50][0] = rows[49][0]
+    back = [list(r) for r in rows]
+    back[50][0] = "1.0"  # back in time: the column is not a time base
     with pytest.raises(LoopFileError, match="increase strictly"):
-        load_loop(_spec(_write(tmp_path / "t.csv", rows)))
+        load_loop(_spec(_write(tmp_path / "t.csv", back)))
+    twice = rows[:51] + [list(rows[50])] + rows[51:]  # a row exported twice
+    d = load_loop(_spec(_write(tmp_path / "u.csv", twice), auto_values=("AUTO",)))
+    assert d.pv.size == 100 and d.dt == 10.0 and "resampled" not in d.flags
+    assert any("1 rows with the time stamp of the row before dropped" in n for n in d.notes)
+
+
+@pytest.mark.parametrize(
+    "stamps",
+    [
+        ["2024/03/05 23:59:50", "2024/03/06 00:00:00", "2024/03/06 00:00:10"],
+        ["05/03/2024 23:59:50", "06/03/2024 00:00:00", "06/03/2024 00:00:10"],  # day first
+        ["03/05/2024 23:59:50", "03/06/2024 00:00:00", "03/06/2024 00:00:10"],  # month first
+        ["3/5/2024 11:59:50 PM", "3/6/2024 12:00:00 AM", "3/6/2024 12:00:10 AM"],
+        ["05.03.2024 23:59:50", "06.03.2024 00:00:00", "06.03.2024 00:00:10"],
+        ["05-Mar-24 23:59:50", "06-Mar-24 00:00:00", "06-Mar-24 00:00:10"],
+        ["2024-3-5 23:59:50", "2024-3-6 0:00:00", "2024-3-6 0:00:10"],  # no zero padding
+        ["23:59:50", "00:00:00", "00:00:10"],  # a time of day: past midnight, a day later
+        ["2024-03-05 23:59:50.000000000", "2024-03-06 00:00:00.000000000",
+         "2024-03-06 00:00:10.000000000"],  # nanoseconds
+    ],
+)  # fmt: skip
+def test_export_time_layouts_read_as_seconds(stamps: list[str]) -> None:
+    t = parse_times(stamps)
+    assert np.diff(t).tolist() == [10.0, 10.0]
+
+
+def test_an_unknown_layout_reads_as_no_time_stamps() -> None:
+    assert np.isnan(parse_times(["Tuesday noon", "Tuesday one"])).all()
 
 
 def test_regular_grid_is_untouched() -> None:

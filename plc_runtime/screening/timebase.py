@@ -1,6 +1,7 @@
 """Time stamps to a uniform sample grid: ISO text or epoch numbers, irregular sampling resampled.
 
-Historians export either seconds (epoch or relative) or ISO 8601 text; compression and missed
+Historians export seconds (epoch or relative), ISO 8601 text or a layout of their own
+(:data:`LAYOUTS`); compression and missed
 polls make the spacing irregular. The diagnosis needs equally spaced samples with NaN for gaps, so
 the loop is put on a grid of the median sample time: when the spacing varies by more than
 ``IRREGULAR_TOL`` of it the values are linearly interpolated onto the grid (and that is reported),
@@ -9,8 +10,9 @@ and a grid point further than 1.5 sample times from any recorded sample is a gap
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,28 +26,112 @@ class TimebaseError(ValueError):
     pass
 
 
-def parse_times(cells: Sequence[str]) -> Array:
-    """Seconds from numbers or ISO 8601 text (naive = UTC); NaN where neither parses."""
-    out = np.full(len(cells), np.nan)
-    iso = None
-    for i, c in enumerate(cells):
-        if not c:
-            continue
-        if iso is not True:
-            try:
-                out[i] = float(c)
-                iso = False
-                continue
-            except ValueError:
-                pass
+#: date-time layouts of historian and DCS exports beyond ISO 8601, tried in this order on the
+#: column's first and last stamps (day-first and month-first both listed: the pair is told
+#: apart by the stamps, see :func:`_layout`); a time of day alone rolls over at midnight
+LAYOUTS = (
+    "%Y/%m/%d %H:%M:%S.%f", "%Y/%m/%d %H:%M:%S", "%Y/%m/%d %H:%M",
+    "%Y-%m-%d %H:%M:%S.%f", "%Y-%m-%d %H:%M:%S",  # ISO's order without its zero padding
+    "%d/%m/%Y %H:%M:%S.%f", "%d/%m/%Y %H:%M:%S", "%d/%m/%Y %H:%M",
+    "%m/%d/%Y %H:%M:%S.%f", "%m/%d/%Y %H:%M:%S", "%m/%d/%Y %H:%M",
+    "%m/%d/%Y %I:%M:%S %p", "%m/%d/%Y %I:%M %p", "%d/%m/%Y %I:%M:%S %p",
+    "%d.%m.%Y %H:%M:%S", "%d.%m.%Y %H:%M", "%d-%m-%Y %H:%M:%S",
+    "%d-%b-%Y %H:%M:%S", "%d-%b-%y %H:%M:%S", "%d-%b-%Y %H:%M:%S.%f", "%d-%b-%y %H:%M:%S.%f",
+    "%Y%m%d %H:%M:%S", "%Y%m%d%H%M%S",
+    "%H:%M:%S.%f", "%H:%M:%S",
+)  # fmt: skip
+_TIME_OF_DAY = ("%H:%M:%S.%f", "%H:%M:%S")
+_SAMPLE = 64  # stamps from each end of the column that choose the layout
+
+
+def _iso(c: str) -> float:
+    ts = _dt.datetime.fromisoformat(c.replace("Z", "+00:00").replace("z", "+00:00"))
+    if ts.tzinfo is None:
+        ts = ts.replace(tzinfo=_dt.UTC)
+    return ts.timestamp()
+
+
+def _trim_fraction(c: str) -> str:
+    """At most 6 decimals of seconds (historians write nanoseconds; strptime takes micro)."""
+    head, dot, frac = c.rpartition(".")
+    if dot and frac.isdigit() and len(frac) > 6 and ":" in head:
+        return f"{head}.{frac[:6]}"
+    return c
+
+
+def _strp(c: str, layout: str) -> float:
+    ts = _dt.datetime.strptime(_trim_fraction(c), layout)
+    if layout in _TIME_OF_DAY:
+        return ts.hour * 3600.0 + ts.minute * 60.0 + ts.second + ts.microsecond * 1e-6
+    return ts.replace(tzinfo=_dt.UTC).timestamp()
+
+
+def _layout(sample: list[str]) -> str | None:
+    """The first layout of :data:`LAYOUTS` that reads every sampled stamp and puts them in
+    increasing order; of day-first and month-first both doing so, the one with the smaller
+    largest step (a wrong order jumps by a month where the day changes)."""
+    best: tuple[float, str] | None = None
+    for layout in LAYOUTS:
         try:
-            ts = _dt.datetime.fromisoformat(c.replace("Z", "+00:00").replace("z", "+00:00"))
+            v = np.array([_strp(c, layout) for c in sample])
         except ValueError:
             continue
-        if ts.tzinfo is None:
-            ts = ts.replace(tzinfo=_dt.UTC)
-        out[i] = ts.timestamp()
+        steps = np.diff(v)
+        if layout in _TIME_OF_DAY:
+            steps = np.where(steps < -43_200.0, steps + 86_400.0, steps)
+        if steps.size and np.any(steps < 0):
+            continue
+        span = float(steps.max()) if steps.size else 0.0
+        if best is None or span < best[0]:
+            best = (span, layout)
+        if "%d/%m" not in layout and "%m/%d" not in layout:
+            break  # an unambiguous layout: no need to look further
+    return None if best is None else best[1]
+
+
+def _fill(
+    out: Array, cells: Sequence[str], filled: list[int], read: Callable[[str], float]
+) -> Array:
+    """``out[i] = read(cells[i])`` for the filled cells; a cell that does not read stays NaN."""
+    for i in filled:
+        with contextlib.suppress(ValueError):
+            out[i] = read(cells[i])
+    return out
+
+
+def parse_times(cells: Sequence[str]) -> Array:
+    """Seconds from numbers, ISO 8601 text (naive = UTC) or one of the export layouts of
+    :data:`LAYOUTS` (``2024/03/05 10:00:10``, ``05.03.2024 10:00:10``, ``3/5/2024 10:00:10 AM``,
+    ``05-Mar-24 10:00:10``, a time of day alone, ...); NaN where the cell does not parse."""
+    out = np.full(len(cells), np.nan)
+    filled = [i for i, c in enumerate(cells) if c]
+    if not filled:
+        return out
+    first = cells[filled[0]]
+    try:
+        float(first)
+        numeric = True
+    except ValueError:
+        numeric = False
+    if numeric:
+        return _fill(out, cells, filled, float)
+    try:
+        _iso(first)
         iso = True
+    except ValueError:
+        iso = False
+    if iso:
+        return _fill(out, cells, filled, _iso)
+    ends = filled[:_SAMPLE] + filled[-_SAMPLE:] if len(filled) > 2 * _SAMPLE else filled
+    readable = [cells[i] for i in ends]
+    layout = _layout(readable)
+    if layout is None:
+        return out
+    _fill(out, cells, filled, lambda c: _strp(c, layout))
+    if layout in _TIME_OF_DAY:  # past midnight: a day later
+        ok = np.flatnonzero(np.isfinite(out))
+        back = np.diff(out[ok]) < -43_200.0
+        out[ok[1:]] += 86_400.0 * np.cumsum(back)
     return out
 
 
@@ -87,11 +173,18 @@ def to_grid(
         columns = {k: v[good] for k, v in columns.items()}
         masks = {k: v[good] for k, v in masks.items()}
     steps = np.diff(t)
-    if np.any(steps <= 0):
-        k = int(np.flatnonzero(steps <= 0)[0])
+    if np.any(steps < 0):
+        k = int(np.flatnonzero(steps < 0)[0])
         raise TimebaseError(
             f"time column must increase strictly (sample {k + 2} after {k + 1}); or give --dt"
         )
+    if np.any(steps == 0):  # a row exported twice: the first kept
+        keep = np.concatenate([[True], steps > 0])
+        notes.append(f"{int((~keep).sum())} rows with the time stamp of the row before dropped")
+        t = t[keep]
+        columns = {k: v[keep] for k, v in columns.items()}
+        masks = {k: v[keep] for k, v in masks.items()}
+        steps = np.diff(t)
     step = float(np.median(steps)) if dt is None else float(dt)
     if not np.isfinite(step) or step <= 0:
         raise TimebaseError(f"sample time must be > 0 s, got {step}")
