@@ -241,3 +241,33 @@ def test_progress_line_counts_only_what_is_left() -> None:
         p.update()
     lines = buf.getvalue().splitlines()
     assert len(lines) == 10 and "20/20 loops" in lines[-1] and "left 0:00" in lines[-1]
+
+
+def test_a_semicolon_export_with_decimal_commas_and_lines_before_its_header(
+    tmp_path: Path,
+) -> None:
+    """A European export: title lines, then ``TIME;SP;PV;OP;MODE`` with ``12,5`` numbers."""
+    p = tmp_path / "eu.csv"
+    rows = _loop_rows(150)
+    with open(p, "w", newline="", encoding="utf-8") as fh:
+        fh.write("Export FIC101, 2024-03-05\nunits;;m3/h;%\n")
+        fh.write("time;sp;pv;op;mode\n")
+        for r in rows:
+            fh.write(";".join(str(c).replace(".", ",") for c in r) + "\n")
+    d = load_loop(_spec(p, auto_values=("AUTO",)))
+    ref = load_loop(_spec(_write(tmp_path / "us.csv", rows), auto_values=("AUTO",)))
+    assert d.pv.size == 150 and np.array_equal(d.pv, ref.pv) and np.array_equal(d.op, ref.op)
+    assert d.auto is not None and d.auto.all()
+    assert any("header on line 3, cells split by ';', decimal commas read" in n for n in d.notes)
+
+
+def test_a_tab_separated_export(tmp_path: Path) -> None:
+    p = tmp_path / "tab.csv"
+    rows = _loop_rows(120)
+    with open(p, "w", newline="", encoding="utf-8") as fh:
+        fh.write("time\tsp\tpv\top\tmode\n")
+        for r in rows:
+            fh.write("\t".join(str(c) for c in r) + "\n")
+    d = load_loop(_spec(p, auto_values=("AUTO",)))
+    assert d.pv.size == 120 and np.isfinite(d.pv).all()
+    assert any("cells split by tab" in n for n in d.notes)

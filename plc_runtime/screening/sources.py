@@ -179,7 +179,8 @@ def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> 
             text["time"] = tcol
         mode_col, mode_note = c.mode, None
         if mode_col is None and spec.find_mode:
-            mode_col, mode_note = find_mode_column(read_header(Path(spec.path)), c.pv)
+            header = read_header(Path(spec.path), [*numeric.values(), *text.values()])
+            mode_col, mode_note = find_mode_column(header, c.pv)
         if mode_col is not None:
             text["mode"] = mode_col
         tab = read_table(Path(spec.path), numeric, text, max_rows=spec.max_rows, progress=progress)

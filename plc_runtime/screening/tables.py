@@ -64,6 +64,51 @@ def _to_float(cell: str) -> float:
     return v
 
 
+def _to_float_comma(cell: str) -> float:
+    """The same for a file with decimal commas (``12,5``; its cells are split by ``;``)."""
+    v = _to_float(cell)
+    if v == np.inf and "," in cell:
+        return _to_float(cell.replace(",", "."))
+    return v
+
+
+#: cell separators of CSV exports, tried in this order on the header line
+DELIMITERS = (",", ";", "\t", "|")
+#: lines before the header an export may carry (title, tag list, export time, units)
+HEADER_SEARCH_LINES = 50
+
+
+@dataclass(frozen=True)
+class CsvLayout:
+    """Where a CSV's header is and how its cells are split: found by :func:`csv_layout`."""
+
+    skip: int  # lines before the header
+    delimiter: str
+    header: list[str]
+
+    @property
+    def decimal_comma(self) -> bool:
+        return self.delimiter != ","
+
+
+def csv_layout(path: Path, wanted: list[str]) -> CsvLayout:
+    """The first of the first :data:`HEADER_SEARCH_LINES` lines that, split by one of
+    :data:`DELIMITERS`, holds every ``wanted`` column name; else the first line split by
+    commas (the read then says which columns are missing and which there are)."""
+    first: CsvLayout | None = None
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        for k, line in enumerate(fh):
+            if k >= HEADER_SEARCH_LINES:
+                break
+            for d in DELIMITERS:
+                cells = [h.strip() for h in next(csv.reader([line], delimiter=d), [])]
+                if first is None and d == ",":
+                    first = CsvLayout(0, ",", cells)
+                if wanted and all(w in cells for w in wanted):
+                    return CsvLayout(k, d, cells)
+    return first or CsvLayout(0, ",", [])
+
+
 def read_csv(
     path: Path,
     numeric: dict[str, str],
@@ -81,14 +126,21 @@ def read_csv(
         fh = open(path, newline="", encoding="utf-8-sig")  # noqa: SIM115  (BOM tolerated)
     except OSError as exc:
         raise LoopFileError(f"cannot read {path}: {exc.strerror or exc}") from None
+    wanted = {**numeric, **text}
+    try:
+        layout = csv_layout(path, list(wanted.values()))
+    except (UnicodeDecodeError, csv.Error):
+        layout = CsvLayout(0, ",", [])  # the read below says what is wrong
+    to_float = _to_float_comma if layout.decimal_comma else _to_float
     try:
         with fh:
-            reader = csv.reader(fh)
+            for _ in range(layout.skip):
+                fh.readline()
+            reader = csv.reader(fh, delimiter=layout.delimiter)
             try:
                 header = [h.strip() for h in next(reader)]
             except StopIteration:
                 raise LoopFileError(f"{path}: the file is empty") from None
-            wanted = {**numeric, **text}
             missing = [c for c in wanted.values() if c not in header]
             if missing:
                 raise LoopFileError(
@@ -115,7 +167,7 @@ def read_csv(
                     short += 1
                     row = row + [""] * (width - len(row))
                 for k, i in idx.items():
-                    cols[k].append(_to_float(row[i]))
+                    cols[k].append(to_float(row[i]))
                 for k, i in tidx.items():
                     tcols[k].append(row[i].strip())
                 if progress is not None and n % 100_000 == 0:
@@ -125,6 +177,12 @@ def read_csv(
     except csv.Error as exc:
         raise LoopFileError(f"{path}: not a readable CSV ({exc})") from None
     out = Table({k: np.frombuffer(v, dtype=np.float64).copy() for k, v in cols.items()}, tcols, n)
+    if layout.skip or layout.delimiter != ",":
+        sep = {"\t": "tab"}.get(layout.delimiter, repr(layout.delimiter))
+        out.notes.append(
+            f"header on line {layout.skip + 1}, cells split by {sep}"
+            + (", decimal commas read" if layout.decimal_comma else "")
+        )
     if short:
         out.notes.append(f"{short} rows shorter than the header (missing cells are gaps)")
     _sanitise(out, path)
@@ -204,10 +262,10 @@ def _sanitise(t: Table, path: Path) -> None:
         t.notes.append(f"{absurd} values beyond +-{ABSURD:g} (treated as bad samples)")
 
 
-def read_header(path: Path) -> list[str]:
-    """The column names of a loop file (a CSV's first row, a Parquet file's schema), to look
-    for a column no option named (the mode); ``[]`` when they cannot be read (the read of the
-    columns asked for then says why)."""
+def read_header(path: Path, wanted: list[str]) -> list[str]:
+    """The column names of a loop file (a CSV's header line as :func:`csv_layout` finds it by
+    the ``wanted`` names, a Parquet file's schema), to look for a column no option named (the
+    mode); ``[]`` when they cannot be read (the read of the columns asked for says why)."""
     if path.suffix.lower() in (".parquet", ".pq"):
         try:
             import pyarrow.parquet as pq
@@ -216,8 +274,7 @@ def read_header(path: Path) -> list[str]:
         except Exception:  # read_parquet reports it, with its reason
             return []
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            return [h.strip() for h in next(csv.reader(fh), [])]
+        return csv_layout(path, wanted).header
     except (OSError, UnicodeDecodeError, csv.Error):
         return []
 

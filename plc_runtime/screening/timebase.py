@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -42,6 +43,14 @@ LAYOUTS = (
 )  # fmt: skip
 _TIME_OF_DAY = ("%H:%M:%S.%f", "%H:%M:%S")
 _SAMPLE = 64  # stamps from each end of the column that choose the layout
+
+
+_DECIMAL_COMMA = re.compile(r"^\s*[-+]?\d+,\d+\s*$")
+
+
+def _number(c: str) -> float:
+    """A number, also with a decimal comma (``10,5``: exports with ``;`` between cells)."""
+    return float(c.replace(",", ".")) if _DECIMAL_COMMA.match(c) else float(c)
 
 
 def _iso(c: str) -> float:
@@ -109,12 +118,12 @@ def parse_times(cells: Sequence[str]) -> Array:
         return out
     first = cells[filled[0]]
     try:
-        float(first)
+        _number(first)
         numeric = True
     except ValueError:
         numeric = False
     if numeric:
-        return _fill(out, cells, filled, float)
+        return _fill(out, cells, filled, _number)
     try:
         _iso(first)
         iso = True
