@@ -73,7 +73,7 @@ def test_bom_header_and_overflow_values_keep_the_verdict(
         (b"time,sp,pv\n0,1,2\n", "op not found"),
         (b"", "empty"),
         (b"time,sp,pv,op\n" + b"".join(b"%d,1,2,3\n" % k for k in range(3)), "samples"),
-        (b"time,sp,pv,op\n0,1,2,3\n0,1,2,3\n", "increase strictly"),
+        (b"time,sp,pv,op\n10,1,2,3\n0,1,2,3\n", "increase strictly"),  # back in time
     ],
 )
 def test_bad_files_are_one_line_exit_2(
