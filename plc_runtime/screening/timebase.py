@@ -117,20 +117,12 @@ def parse_times(cells: Sequence[str]) -> Array:
     if not filled:
         return out
     first = cells[filled[0]]
-    try:
-        _number(first)
-        numeric = True
-    except ValueError:
-        numeric = False
-    if numeric:
-        return _fill(out, cells, filled, _number)
-    try:
-        _iso(first)
-        iso = True
-    except ValueError:
-        iso = False
-    if iso:
-        return _fill(out, cells, filled, _iso)
+    for read in (_number, _iso):  # the first cell says which: numbers, else ISO text
+        try:
+            read(first)
+        except ValueError:
+            continue
+        return _fill(out, cells, filled, read)
     ends = filled[:_SAMPLE] + filled[-_SAMPLE:] if len(filled) > 2 * _SAMPLE else filled
     readable = [cells[i] for i in ends]
     layout = _layout(readable)
