@@ -271,3 +271,15 @@ def test_a_tab_separated_export(tmp_path: Path) -> None:
     d = load_loop(_spec(p, auto_values=("AUTO",)))
     assert d.pv.size == 120 and np.isfinite(d.pv).all()
     assert any("cells split by tab" in n for n in d.notes)
+
+
+def test_an_op_stored_as_a_fraction_of_one_is_read_as_percent(tmp_path: Path) -> None:
+    rows = _loop_rows(120)
+    frac = [[r[0], r[1], r[2], f"{float(r[3]) / 100:.5f}", r[4]] for r in rows]
+    d = load_loop(_spec(_write(tmp_path / "f.csv", frac), auto_values=("AUTO",)))
+    ref = load_loop(_spec(_write(tmp_path / "p.csv", rows), auto_values=("AUTO",)))
+    assert np.allclose(d.op, ref.op, atol=1e-3)
+    assert any("OP read as a fraction of 1" in n for n in d.notes)
+    closed = [[r[0], r[1], r[2], "0.3", r[4]] for r in rows]  # a real, constant 0.3 %
+    d = load_loop(_spec(_write(tmp_path / "c.csv", closed), auto_values=("AUTO",)))
+    assert (d.op == 0.3).all() and not any("fraction" in n for n in d.notes)

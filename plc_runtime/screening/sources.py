@@ -158,6 +158,21 @@ def _readable_mode(cells: list[str], auto_values: tuple[str, ...], column: str) 
     )
 
 
+#: an OP whose every sample lies in [0, 1] and that spans more than this is a fraction of 1
+#: (historians that store the output so): read as % (x 100). A real OP in % that stays inside
+#: 0-1 % all the time, with a swing of over 0.05 %, is a valve closed in saturation; the
+#: quality step would not judge it either.
+OP_FRACTION_SPAN = 0.05
+
+
+def op_in_percent(op: Array) -> tuple[Array, str | None]:
+    """The OP in %, and a note when it was a fraction of 1 (see :data:`OP_FRACTION_SPAN`)."""
+    ok = op[np.isfinite(op)]
+    if ok.size and ok.min() >= 0.0 and ok.max() <= 1.0 and np.ptp(ok) > OP_FRACTION_SPAN:
+        return op * 100.0, "OP read as a fraction of 1 (every sample in 0..1): x 100 for %"
+    return op, None
+
+
 def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> LoopData:
     """Read, clean and grid one loop; raises :class:`LoopFileError` with a one-line reason."""
     if spec.error:
@@ -219,6 +234,9 @@ def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> 
         auto = None if auto is None else auto[k:]
     if not np.isfinite(pv).any() or not np.isfinite(op).any():
         raise LoopFileError(f"{spec.path}: no usable PV or OP samples")
+    op, fraction_note = op_in_percent(op)
+    if fraction_note:
+        notes.append(fraction_note)
     flags = list(g.flags)
     if auto is not None and not auto.any():
         seen = sorted({v.strip() for v in tab.text.get("mode", []) if v.strip()})[:5]
