@@ -6,6 +6,8 @@ sample time. Checks (our rules; the list follows the field notes in docs/diagnos
 * gaps: samples where SP, PV or OP is NaN/inf; gaps of at most ``fill_gap_samples`` inside the
   window are linearly interpolated, longer ones split the record;
 * manual mode: samples where the optional ``auto`` mask is False (never analysed);
+* set-point gaps: the set-point holds its last value over them (historians store it on change),
+  a loop without any is read against the PV's median (:func:`hold_setpoint`);
 * OP saturation: OP at or beyond 0 / 100 % (``op_low``/``op_high``): the valve cannot move
   further, so the loop is open there; stretches longer than ``max_saturated_s`` (and 30
   samples) are never analysed, shorter ones (a limit cycle touching a stop) are kept;
@@ -148,6 +150,27 @@ def hampel(x: Array, sigmas: float) -> tuple[Array, int]:
     return y, int(out.sum())
 
 
+def hold_setpoint(sp: Array, pv: Array) -> tuple[Array, str | None]:
+    """The set-point with its gaps filled, and a flag when any were (ours).
+
+    A historian stores a set-point when it changes, and exports often leave the cells between
+    changes empty: the set-point holds its last value (before the first recorded one, the
+    first). A loop with no recorded set-point at all is read against the PV's median (a
+    constant set-point: the error is then the PV's deviation, enough for the oscillation
+    and the methods that read PV and OP)."""
+    ok = np.isfinite(sp)
+    if ok.all():
+        return sp, None
+    if not ok.any():
+        med = float(np.nanmedian(pv)) if np.isfinite(pv).any() else 0.0
+        return np.full(sp.size, med), "no set-point (read as the PV's median)"
+    idx = np.where(ok, np.arange(sp.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    held = sp[idx]
+    held[: int(np.argmax(ok))] = sp[int(np.argmax(ok))]
+    return held, "set-point held over its gaps"
+
+
 def assess(
     sp: Array,
     pv: Array,
@@ -160,6 +183,9 @@ def assess(
     st = settings or QualitySettings()
     n = pv.size
     flags: list[str] = []
+    sp, sp_flag = hold_setpoint(sp, pv)
+    if sp_flag:
+        flags.append(sp_flag)
     finite = np.isfinite(sp) & np.isfinite(pv) & np.isfinite(op)
     n_gap = int((~finite).sum())
     sp_f = fill_short_gaps(sp, st.fill_gap_samples)
