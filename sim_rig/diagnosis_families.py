@@ -105,7 +105,8 @@ def fit(rows: list[dict[str, Any]], l2: float = 0.03) -> dict[str, dict[str, flo
     out: dict[str, dict[str, float]] = {}
     for cls in sorted({row_class(r) for r in rows if r["features"]}):
         rs = [r for r in rows if r["features"] and row_class(r) == cls]
-        x = np.array([[r["features"][k] for k in FEATURES] for r in rs], dtype=np.float64)
+        # evidence added since a row was written counts 0 (as features() does for absent evidence)
+        x = np.array([[r["features"].get(k, 0.0) for k in FEATURES] for r in rs], dtype=np.float64)
         y = np.array([r["label"] == "stiction" for r in rs], dtype=np.float64)
 
         def nll(w: np.ndarray, x: np.ndarray = x, y: np.ndarray = y) -> float:
@@ -121,7 +122,7 @@ def fit(rows: list[dict[str, Any]], l2: float = 0.03) -> dict[str, dict[str, flo
 
 
 def _index(w: dict[str, float], f: dict[str, float]) -> float:
-    return float(1.0 / (1.0 + np.exp(-(w["bias"] + sum(w[k] * f[k] for k in FEATURES)))))
+    return float(1.0 / (1.0 + np.exp(-(w["bias"] + sum(w[k] * f.get(k, 0.0) for k in FEATURES)))))
 
 
 def out_of_fold_thresholds(

@@ -33,6 +33,7 @@ from .bicoherence import BicoherenceResult, bicoherence_test
 from .curvefit import CurveFitResult, curve_fit_test
 from .horch import HorchResult, horch_test
 from .identify import Identification, IdentifySettings, identify, linear_time_constant
+from .kinks import kink_test
 from .oscillation import Oscillation, detect_oscillation
 from .quality import Quality, QualitySettings, assess
 from .signals import DiagnosisInputError, check_dt
@@ -243,6 +244,12 @@ def diagnose(
     episodes = episode_test(proxy, dt)
     shape = yamashita_test(proxy)
     slopes = slope_test(proxy, sp_w)
+    # the level's slope kinks (slips read on the PV itself), integrating loops only
+    kinks = (
+        kink_test(pv_w, op_w, dt, q.pv_step if quant else 0.0, proxy.gain, proxy.lag)
+        if integrating
+        else None
+    )
     hr = cf = cf_other = bc = None
     votes: list[Vote] = []
     if osc.oscillating:
@@ -274,6 +281,8 @@ def diagnose(
         None if bc is None else bc.decision,
         slopes.slope_ratio,
         slopes.jump_share,
+        None if kinks is None else kinks.consistency,
+        None if kinks is None else kinks.travel_share,
     )
     cls = loop_class(lt, lt_src)
     index = stiction_index(feats, cls)

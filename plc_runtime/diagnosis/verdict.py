@@ -51,7 +51,8 @@ STICTION_AT: dict[str, float] = {
 }
 NO_STICTION_GAP = 0.2
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
-            "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share")  # fmt: skip
+            "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
+            "kink_consistency", "kink_share")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
@@ -139,9 +140,12 @@ def features(
     bicoherence: str | None,
     slope_ratio: float | None = None,
     jump_share: float | None = None,
+    kink_consistency: float | None = None,
+    kink_share: float | None = None,
 ) -> dict[str, float]:
     """The evidence as finite numbers (undefined evidence counts 0; the slope ratio enters as
-    its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence)."""
+    its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence; the slope
+    kinks of :mod:`.kinks` are read on integrating loops only, 0 elsewhere)."""
 
     def fin(x: float | None) -> float:
         return float(x) if x is not None and math.isfinite(x) else 0.0
@@ -159,6 +163,8 @@ def features(
         if slope_ratio is not None and math.isfinite(slope_ratio)
         else 0.0,
         "jump_share": fin(jump_share),
+        "kink_consistency": fin(kink_consistency),
+        "kink_share": fin(kink_share),
     }
 
 
