@@ -48,12 +48,13 @@ from ..diagnosis_types import VERDICTS
 # optimistic); no stiction at or below 0.2 less
 STICTION_AT: dict[str, float] = {
     "fast": 0.637,
-    "integrating": 0.585,
+    "integrating": 0.64,
     "lagging": 0.736,
 }
 NO_STICTION_GAP = 0.2
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
-            "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share")  # fmt: skip
+            "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
+            "kink_consistency", "kink_share")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
@@ -69,32 +70,38 @@ WEIGHTS: dict[str, dict[str, float]] = {
         "bicoherence": -0.375,
         "slope_deficit": -0.452,
         "jump_share": 5.141,
+        "kink_consistency": 0.0,
+        "kink_share": 0.0,
     },
     "integrating": {
-        "bias": -0.725,
-        "episode_share": 3.371,
-        "episode_rate": -0.156,
-        "kano_rho": 8.182,
-        "yamashita_rho": 0.786,
-        "oscillating": -0.114,
-        "curve_fit": 0.862,
+        "bias": -0.718,
+        "episode_share": 2.869,
+        "episode_rate": -0.145,
+        "kano_rho": 7.635,
+        "yamashita_rho": 0.671,
+        "oscillating": -0.044,
+        "curve_fit": 0.759,
         "horch": 0.0,
-        "bicoherence": -0.158,
-        "slope_deficit": -0.564,
-        "jump_share": -1.421,
+        "bicoherence": 0.024,
+        "slope_deficit": -0.573,
+        "jump_share": -1.333,
+        "kink_consistency": 1.208,
+        "kink_share": 3.482,
     },
     "lagging": {
         "bias": -1.315,
         "episode_share": -3.47,
         "episode_rate": -0.513,
         "kano_rho": 7.46,
-        "yamashita_rho": 1.335,
+        "yamashita_rho": 1.334,
         "oscillating": -1.825,
         "curve_fit": 3.59,
         "horch": 1.382,
         "bicoherence": -0.377,
         "slope_deficit": -0.492,
         "jump_share": 1.962,
+        "kink_consistency": 0.0,
+        "kink_share": 0.0,
     },
 }
 # per-method decision thresholds (stiction at or above HI, no stiction at or below LO)
@@ -141,9 +148,12 @@ def features(
     bicoherence: str | None,
     slope_ratio: float | None = None,
     jump_share: float | None = None,
+    kink_consistency: float | None = None,
+    kink_share: float | None = None,
 ) -> dict[str, float]:
     """The evidence as finite numbers (undefined evidence counts 0; the slope ratio enters as
-    its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence)."""
+    its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence; the slope
+    kinks of :mod:`.kinks` are read on integrating loops only, 0 elsewhere)."""
 
     def fin(x: float | None) -> float:
         return float(x) if x is not None and math.isfinite(x) else 0.0
@@ -161,6 +171,8 @@ def features(
         if slope_ratio is not None and math.isfinite(slope_ratio)
         else 0.0,
         "jump_share": fin(jump_share),
+        "kink_consistency": fin(kink_consistency),
+        "kink_share": fin(kink_share),
     }
 
 
