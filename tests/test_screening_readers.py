@@ -121,7 +121,7 @@ def test_decreasing_time_is_refused_and_a_repeated_row_dropped(tmp_path: Path) -
     back[50][0] = "1.0"  # back in time: the column is not a time base
     with pytest.raises(LoopFileError, match="increase strictly"):
         load_loop(_spec(_write(tmp_path / "t.csv", back)))
-    twice = rows[:51] + [list(rows[50])] + rows[51:]  # a row exported twice
+    twice = [*rows[:51], list(rows[50]), *rows[51:]]  # a row exported twice
     d = load_loop(_spec(_write(tmp_path / "u.csv", twice), auto_values=("AUTO",)))
     assert d.pv.size == 100 and d.dt == 10.0 and "resampled" not in d.flags
     assert any("1 rows with the time stamp of the row before dropped" in n for n in d.notes)
