@@ -26,10 +26,10 @@ generated level families hold too few sticky limit cycles to weigh them (the fit
 weight came out negative there), while on the rig's integrating tank they were validated by the
 sweep (docs/diagnosis.md); a tie falls back to the index. :func:`plc_runtime.diagnosis.diagnose`
 passes them too for an oscillating window of a loop whose type is only guessed from the data
-(the rig's tank, whose process "auto" may misjudge). On the train families this rule costs
-false positives (tagged level loops: 17 instead of 7 of 202 healthy ones, for 3 more detections
-of 165; untagged loops: 94 instead of 65 of 671, for 19 more of 629), kept for the rig's sake
-(docs/diagnosis.md). ``STICTION_AT[class]`` is the
+(the rig's tank, whose process "auto" may misjudge). Before it required a resolved cycle this
+rule cost false positives on the generated families (train dcs10 untagged: 13.1 % instead of
+5.6 %); on DCS-shaped data (720 samples at 10 s) it no longer applies (docs/diagnosis.md,
+fourth round). ``STICTION_AT[class]`` is the
 95th percentile of the out-of-fold index over the class's healthy train loops (about 5 % false
 positives on loops the weights were not fitted on).
 A window the quality step cannot judge is ``not judged`` (no index).
