@@ -19,7 +19,11 @@ from plc_runtime.cli.main import main as plc_main
 from sim_rig.screening_data import LoopCase, simulate
 
 REPO = Path(__file__).resolve().parent.parent
+# the loops are screening_data's: a PI on a first-order process (tau 40 s), a flow-like loop,
+# whose type the data alone misread as level (guessed: the verdict then rests on the level
+# weights); the files here carry no tag, so the type is given
 COLS = ["--time", "time", "--sp", "sp", "--pv", "pv", "--op", "op", "--no-quantify"]
+COLS += ["--loop-type", "flow"]
 
 
 def _sticky(path: Path, bom: bool = False, edit: dict[tuple[int, int], str] | None = None) -> Path:
