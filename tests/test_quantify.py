@@ -52,9 +52,10 @@ def test_bar_quantification_within_25_percent(
 
 _VERDICT_XFAIL = pytest.mark.xfail(
     strict=False,
-    reason="He 20/8: He's curve fit on the PV gives SI 0.13 (no stiction), the bicoherence is "
-    "undecided (even/odd harmonics 0.03) and the index 0.625 sits just below 0.626, so the "
-    "limit-cycle rule returns 'no stiction' (verdict.py is helper A1's; docs/diagnosis.md)",
+    reason="He 20/8: He's curve fit on the PV gives SI 0.13 (no stiction) and the bicoherence is "
+    "undecided (even/odd harmonics 0.03); on the rig's resolved cycle the limit-cycle rule "
+    "decides, so 'no stiction', although the index (0.9998 since the level kinks) says "
+    "stiction (docs/diagnosis.md)",
 )
 
 
