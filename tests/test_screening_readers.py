@@ -283,3 +283,17 @@ def test_an_op_stored_as_a_fraction_of_one_is_read_as_percent(tmp_path: Path) ->
     closed = [[r[0], r[1], r[2], "0.3", r[4]] for r in rows]  # a real, constant 0.3 %
     d = load_loop(_spec(_write(tmp_path / "c.csv", closed), auto_values=("AUTO",)))
     assert (d.op == 0.3).all() and not any("fraction" in n for n in d.notes)
+
+
+@pytest.mark.parametrize(("scale", "unit"), [(1e3, "ms"), (1e6, "us"), (1e9, "ns")])
+def test_epoch_milli_micro_and_nanoseconds_read_as_seconds(
+    tmp_path: Path, scale: float, unit: str
+) -> None:
+    rows = _loop_rows(100)
+    t0 = 1_703_158_800
+    stamped = [[f"{(t0 + float(r[0])) * scale:.0f}", *r[1:]] for r in rows]
+    d = load_loop(_spec(_write(tmp_path / "e.csv", stamped), auto_values=("AUTO",)))
+    assert d.dt == 10.0 and d.pv.size == 100
+    assert f"time stamps read as epoch {unit}" in d.notes
+    plain = load_loop(_spec(_write(tmp_path / "s.csv", rows), auto_values=("AUTO",)))
+    assert not any("epoch" in n for n in plain.notes)

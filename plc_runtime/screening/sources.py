@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .tables import DEFAULT_MAX_ROWS, LoopFileError, Table, read_header, read_table
-from .timebase import TimebaseError, parse_times, to_grid
+from .timebase import TimebaseError, parse_times, seconds_of_epoch_units, to_grid
 
 Array = NDArray[np.float64]
 LoopType = Literal["flow", "level", "pressure", "temperature", "analyser", "auto"]
@@ -216,6 +216,9 @@ def load_loop(spec: LoopSpec, progress: Callable[[int], None] | None = None) -> 
             if "time" in tab.numeric and "time" not in tab.text
             else parse_times(tab.text["time"])
         )
+        t, unit_note = seconds_of_epoch_units(t)
+        if unit_note:
+            notes.append(unit_note)
     masks = {}
     if "mode" in tab.text:
         masks["auto"] = _mode_mask(tab.text["mode"], spec.auto_values)

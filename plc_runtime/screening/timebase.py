@@ -136,6 +136,23 @@ def parse_times(cells: Sequence[str]) -> Array:
     return out
 
 
+#: numeric time stamps beyond this are not epoch seconds (the year 5138) but milliseconds,
+#: microseconds or nanoseconds since 1970, as historians' APIs export them
+EPOCH_SECONDS_MAX = 1e11
+
+
+def seconds_of_epoch_units(t: Array) -> tuple[Array, str | None]:
+    """Numeric stamps in s; epoch ms, us or ns (every finite stamp beyond
+    :data:`EPOCH_SECONDS_MAX`, by powers of 1000) divided down, with a note saying so."""
+    ok = t[np.isfinite(t)]
+    if not ok.size or ok.min() <= EPOCH_SECONDS_MAX:
+        return t, None
+    for unit, scale in (("ms", 1e3), ("us", 1e6), ("ns", 1e9)):
+        if ok.min() / scale <= EPOCH_SECONDS_MAX:
+            return t / scale, f"time stamps read as epoch {unit}"
+    return t, None
+
+
 @dataclass
 class Grid:
     dt: float
