@@ -27,7 +27,11 @@ hypothesis b2 is about exponential with mean 1/K, so the mean of the L values ab
 ``NGI = mean(significant b2) - c - (1/K)(1 + 1.645/sqrt(L))``, which makes NGI <= 0 for
 Gaussian data in 95 % of windows, and keep the published 0.001 threshold on the result.
 ``eps`` in the denominator (Choudhury's device against spurious coupling at frequencies without
-power) is a fraction ``1e-3`` of the largest denominator here.
+power) is a fraction ``1e-3`` of the largest denominator here. Since ``b2 <= 1``, with 4 segments
+or fewer (the 95 % level ``c >= 0.75`` and the null mean ``>= 0.25``) NGI cannot exceed 0.001
+whatever the data: such a record is ``undecided``, not linear (:func:`max_ngi`, ours; until the
+fourth round it was reported as "no stiction", on most DCS-shaped oscillating loops: 720
+samples decimated to about 21 a period leave 2-4 segments for periods of 60-240 samples).
 
 If the loop is nonlinear and oscillating, stiction is the likely cause (Choudhury's decision
 flow); the apparent stiction is then the width, along the OP axis through the centre, of an
@@ -104,11 +108,29 @@ def squared_bicoherence(x: Array, nfft: int = NFFT) -> tuple[Array, int]:
     return out, k
 
 
+def _null_excess(segments: int, significant: int) -> float:
+    """The Gaussian null mean of the significant values above the level, with its 95 % margin
+    (ours, see the module docstring): ``(1/K)(1 + 1.645/sqrt(L))``."""
+    return float((1.0 + 1.645 / np.sqrt(max(significant, 1))) / segments)
+
+
+def max_ngi(segments: int, values: int) -> float:
+    """The largest NGI that ``segments`` segments allow over ``values`` bifrequencies: every
+    value at its bound ``b2 = 1`` (Cauchy-Schwarz; the eps of the denominator keeps it below).
+    At or below :data:`NGI_THRESHOLD` the test cannot find a nonlinearity whatever the data
+    hold (with the 95 % level and our null correction: 4 segments or fewer), so a "linear"
+    result there is no evidence (ours)."""
+    crit = filters.chi2_2dof(0.95) / (2 * segments)
+    if crit >= 1.0:
+        return float(-crit)  # no value can be significant: ngi_nli returns -crit
+    return float(1.0 - crit - _null_excess(segments, values))
+
+
 def ngi_nli(b2: Array, segments: int) -> tuple[float, float]:
     vals = b2[np.isfinite(b2)]
     crit = filters.chi2_2dof(0.95) / (2 * segments)
     sig = vals[vals > crit]
-    null_excess = (1.0 + 1.645 / np.sqrt(max(sig.size, 1))) / segments
+    null_excess = _null_excess(segments, sig.size)
     ngi = float(sig.mean() - crit - null_excess) if sig.size else -crit
     srt = np.sort(vals)
     cut = int(0.1 * srt.size)
@@ -214,6 +236,8 @@ def bicoherence_test(
         decision = "stiction"
     elif ratio < SYMMETRY_THRESHOLD:
         decision = "undecided"  # half-wave symmetric: the bispectrum cannot see it
+    elif max_ngi(k, int(np.isfinite(b2).sum())) <= NGI_THRESHOLD:
+        decision = "undecided"  # too few segments: "linear" whatever the data (max_ngi)
     else:
         decision = "no stiction"
     return BicoherenceResult(decision, ngi, nli, k, q, ratio, width, ell)
