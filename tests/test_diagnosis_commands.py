@@ -91,6 +91,16 @@ async def test_diagnose_and_autocompensate_over_mqtt(service: ServiceFactory) ->
                 result = await wait_message(
                     store, "autocompensate", lambda d: d.get("phase") == "result", timeout=180
                 )
+                # the state document that follows the result (published on its own schedule:
+                # the last one received so far may still be from before the switch)
+                await wait_message(
+                    store,
+                    "state",
+                    lambda d: (
+                        d.get("compensator", {}).get("name") == "knocker"
+                        and d.get("autocompensating") is False
+                    ),
+                )
             finally:
                 listener.cancel()
         phases = [d["phase"] for d in store["autocompensate"] if d.get("id") == "a1"]
