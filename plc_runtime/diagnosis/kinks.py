@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from .signals import Array, noise_std
+from .signals import Array, finite_or_none, pv_noise
 
 KINK_WINDOW = 30  # samples either side of a kink (20, 30, 40 tried on the train split)
 KINK_SIGMAS = 4.0
@@ -66,14 +66,11 @@ class KinkResult:
     )
 
     def as_dict(self) -> dict[str, Any]:
-        def f(x: float) -> float | None:
-            return float(x) if np.isfinite(x) else None
-
         return {
             "kinks": self.kinks,
-            "per_hour": f(self.per_hour),
-            "consistency": f(self.consistency),
-            "travel_share": f(self.travel_share),
+            "per_hour": finite_or_none(self.per_hour),
+            "consistency": finite_or_none(self.consistency),
+            "travel_share": finite_or_none(self.travel_share),
             "window_samples": self.window,
             "source": self.source,
         }
@@ -117,7 +114,7 @@ def kink_test(pv: Array, op: Array, dt: float, pv_step: float, gain: float, lag:
         nan = float("nan")
         return KinkResult(0, nan, nan, nan, w, ())
     db = slope_change(pv, w)
-    sigma = max(noise_std(pv), pv_step / np.sqrt(12.0)) * float(np.linalg.norm(kink_kernel(w)))
+    sigma = pv_noise(pv, pv_step) * float(np.linalg.norm(kink_kernel(w)))
     score = np.abs(db) / max(sigma, 1e-12)
     idx = _peaks(score, KINK_SIGMAS, w)
     k = np.asarray(idx, dtype=np.intp) + w  # window indices

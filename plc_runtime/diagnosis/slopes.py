@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .signals import Array
+from .signals import Array, finite_or_none
 from .stem import StemProxy
 
 JUMP_SIGMAS = 4.0
@@ -47,14 +47,11 @@ class SlopeResult:
     )
 
     def as_dict(self) -> dict[str, Any]:
-        def f(x: float) -> float | None:
-            return float(x) if np.isfinite(x) else None
-
         return {
-            "slope_ratio": f(self.slope_ratio),
-            "short_slope": f(self.short_slope),
-            "long_slope": f(self.long_slope),
-            "jump_share": f(self.jump_share),
+            "slope_ratio": finite_or_none(self.slope_ratio),
+            "short_slope": finite_or_none(self.short_slope),
+            "long_slope": finite_or_none(self.long_slope),
+            "jump_share": finite_or_none(self.jump_share),
             "span": self.span,
             "source": self.source,
         }

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import filters
-from .signals import Array, detrend, lowpass, noise_std
+from .signals import Array, detrend, lowpass, noise_std, pv_noise
 
 MEDIAN_SAMPLES = 5
 SLOPE_WINDOW = 21  # samples of the level's local slope (integrating loops)
@@ -140,7 +140,7 @@ def stem_proxy(pv: Array, op: Array, dt: float, integrating: bool, pv_step: floa
         w = min(SLOPE_WINDOW, pv.size // 4 * 2 + 1)
         z = local_slope(pv, w) / dt
         # the slope's noise follows from the PV's (white, or uniform over a quantisation step)
-        sigma = max(noise_std(pv), pv_step / np.sqrt(12.0))
+        sigma = pv_noise(pv, pv_step)
         tol = max(3.0 * sigma * slope_noise_gain(w) / dt, 1e-12)
         kind = "pv slope"
     else:

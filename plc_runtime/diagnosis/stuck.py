@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from .signals import finite_or_none
 from .stem import StemProxy
 
 MIN_STUCK_SAMPLES = 3
@@ -43,10 +44,6 @@ MIN_TRAVEL_PCT = 0.2  # and at least this much, % of span
 MIN_EXPECTED = 2.0  # and enough to have moved the proxy by this many band widths
 JUMP_BANDS = 2.0  # the slip leaves the band by this many half-widths
 W = 2  # Yamashita symbol span, samples
-
-
-def _f(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
 
 
 @dataclass(frozen=True)
@@ -62,7 +59,7 @@ class StuckResult:
         return {
             "applicable": self.applicable,
             "note": self.note,
-            "rho": _f(self.rho),
+            "rho": finite_or_none(self.rho),
             "stuck_intervals": self.stuck_intervals,
             "flat_samples": self.flat_samples,
             "source": self.source,
@@ -82,9 +79,9 @@ class EpisodeResult:
     def as_dict(self) -> dict[str, Any]:
         return {
             "episodes": self.episodes,
-            "per_hour": _f(self.per_hour),
-            "travel_share": _f(self.travel_share),
-            "apparent_band_pct": _f(self.apparent_band_pct),
+            "per_hour": finite_or_none(self.per_hour),
+            "travel_share": finite_or_none(self.travel_share),
+            "apparent_band_pct": finite_or_none(self.apparent_band_pct),
             "source": self.source,
         }
 
@@ -98,7 +95,7 @@ class ShapeResult:
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "rho": _f(self.rho),
+            "rho": finite_or_none(self.rho),
             "moving_samples": self.moving_samples,
             "op_only_samples": self.op_only_samples,
             "source": self.source,
