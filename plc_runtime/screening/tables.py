@@ -64,11 +64,25 @@ def _to_float(cell: str) -> float:
     return v
 
 
+def float_with_comma(cell: str) -> float:
+    """``float(cell)``, also with a decimal comma (``12,5``: exports with ``;`` or tab between
+    cells); ``ValueError`` for what is neither. The time base reads such a time column too."""
+    try:
+        return float(cell)
+    except ValueError:
+        if "," not in cell:
+            raise
+        return float(cell.replace(",", "."))
+
+
 def _to_float_comma(cell: str) -> float:
-    """The same for a file with decimal commas (``12,5``; its cells are split by ``;``)."""
+    """:func:`_to_float` for a file with decimal commas."""
     v = _to_float(cell)
-    if v == np.inf and "," in cell:
-        return _to_float(cell.replace(",", "."))
+    if v == np.inf:
+        try:
+            return float_with_comma(cell.strip())
+        except ValueError:
+            return v
     return v
 
 

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .tables import float_with_comma
 
 Array = NDArray[np.float64]
 IRREGULAR_TOL = 0.1
@@ -43,14 +44,6 @@ LAYOUTS = (
 )  # fmt: skip
 _TIME_OF_DAY = ("%H:%M:%S.%f", "%H:%M:%S")
 _SAMPLE = 64  # stamps from each end of the column that choose the layout
-
-
-_DECIMAL_COMMA = re.compile(r"^\s*[-+]?\d+,\d+\s*$")
-
-
-def _number(c: str) -> float:
-    """A number, also with a decimal comma (``10,5``: exports with ``;`` between cells)."""
-    return float(c.replace(",", ".")) if _DECIMAL_COMMA.match(c) else float(c)
 
 
 def _iso(c: str) -> float:
@@ -117,7 +110,7 @@ def parse_times(cells: Sequence[str]) -> Array:
     if not filled:
         return out
     first = cells[filled[0]]
-    for read in (_number, _iso):  # the first cell says which: numbers, else ISO text
+    for read in (float_with_comma, _iso):  # the first cell says which: numbers, else ISO text
         try:
             read(first)
         except ValueError:
@@ -163,6 +156,16 @@ class Grid:
     flags: list[str] = field(default_factory=list)
 
 
+def _rows(
+    keep: NDArray[np.bool_],
+    t: Array,
+    columns: dict[str, Array],
+    masks: dict[str, NDArray[np.bool_]],
+) -> tuple[Array, dict[str, Array], dict[str, NDArray[np.bool_]]]:
+    """The time stamps, columns and masks of the rows ``keep`` selects."""
+    return t[keep], {k: v[keep] for k, v in columns.items()}, {k: v[keep] for k, v in masks.items()}
+
+
 def to_grid(
     t: Array | None,
     columns: dict[str, Array],
@@ -187,9 +190,7 @@ def to_grid(
         raise TimebaseError("the time column has fewer than 2 readable time stamps")
     if not good.all():
         notes.append(f"{int((~good).sum())} rows without a readable time stamp dropped")
-        t = t[good]
-        columns = {k: v[good] for k, v in columns.items()}
-        masks = {k: v[good] for k, v in masks.items()}
+        t, columns, masks = _rows(good, t, columns, masks)
     steps = np.diff(t)
     if np.any(steps < 0):
         k = int(np.flatnonzero(steps < 0)[0])
@@ -199,9 +200,7 @@ def to_grid(
     if np.any(steps == 0):  # a row exported twice: the first kept
         keep = np.concatenate([[True], steps > 0])
         notes.append(f"{int((~keep).sum())} rows with the time stamp of the row before dropped")
-        t = t[keep]
-        columns = {k: v[keep] for k, v in columns.items()}
-        masks = {k: v[keep] for k, v in masks.items()}
+        t, columns, masks = _rows(keep, t, columns, masks)
         steps = np.diff(t)
     step = float(np.median(steps)) if dt is None else float(dt)
     if not np.isfinite(step) or step <= 0:
