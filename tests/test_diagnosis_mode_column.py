@@ -3,6 +3,7 @@ when its values are known, said in a note, never silently half-used; ``--mode no
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 from pathlib import Path
@@ -21,7 +22,11 @@ from plc_runtime.screening.sources import (
 
 
 def test_the_cli_default_is_the_readers() -> None:
-    assert cli_diagnose.DEFAULT_AUTO_VALUES == DEFAULT_AUTO_VALUES
+    """``--auto-values`` left out: the values the readers know as automatic."""
+    parser = argparse.ArgumentParser()
+    cli_diagnose.add_diagnose_parser(parser.add_subparsers())
+    args = parser.parse_args(["diagnose", "--recording", "x.csv"])
+    assert tuple(args.auto_values.split(",")) == DEFAULT_AUTO_VALUES
 
 
 @pytest.mark.parametrize(

@@ -16,12 +16,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from plc_runtime.screening.modes import DEFAULT_AUTO_VALUES
+
 RECORDING_COLUMNS = {"time": "time_s", "sp": "sp_cm", "pv": "pv_cm", "op": "op_pct"}
 BIG_FILE = 10_000_000  # bytes: say that a long read has started
 LOOP_TYPES = ("flow", "level", "pressure", "temperature", "analyser", "auto")
-# the same tuple as plc_runtime.screening.sources' (that module imports numpy and pydantic:
-# --help does not); tests/test_diagnosis_mode_column.py holds them equal
-DEFAULT_AUTO_VALUES = ("auto", "automatic", "aut", "cas", "cascade", "casc", "rcas", "bcas")
 
 
 class CsvError(ValueError):

@@ -23,19 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from .modes import DEFAULT_AUTO_VALUES, MANUAL_VALUES
 from .tables import DEFAULT_MAX_ROWS, LoopFileError, Table, read_header, read_table
 from .timebase import TimebaseError, parse_times, seconds_of_epoch_units, to_grid
 
 Array = NDArray[np.float64]
 LoopType = Literal["flow", "level", "pressure", "temperature", "analyser", "auto"]
 LOOP_FILE_SUFFIXES = (".csv", ".parquet", ".pq")
-#: mode values that mean the controller is in automatic (compared case-blind): automatic, cascade,
-#: remote cascade (a supervisory set-point) and Honeywell's backup cascade, as DCS exports spell
-#: them (Yokogawa AUT/CAS/RCAS, Emerson DeltaV and Honeywell AUTO/CAS, ...)
-DEFAULT_AUTO_VALUES = ("auto", "automatic", "aut", "cas", "cascade", "casc", "rcas", "bcas")
-#: mode values that mean not in automatic: manual, initialisation/local override, out of
-#: service, remote output (a supervisor sets the OP), tracking, primary direct
-MANUAL_VALUES = ("man", "manual", "iman", "lo", "oos", "o/s", "rout", "trk", "track", "prd")
 #: a mode column found by its name is used when at least this share of its non-empty cells are
 #: known values (automatic or manual): a column of codes we cannot read masks nothing
 KNOWN_MODE_SHARE = 0.95
