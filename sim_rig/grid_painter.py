@@ -166,20 +166,18 @@ class GridPainter:
 
     def close(self) -> None:
         """End the child and the sender (if any); safe to call more than once."""
-        if self._proc is not None:
-            if self._proc.is_alive() and not self._answered:
-                self._proc.terminate()  # unfinished (a failure here or there): not needed
-            if self._conn is not None:
-                self._conn.close()  # a child still waiting for a job ends on EOF
-            self._proc.join(timeout=5.0)
-            if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join()
-            self._proc = None
-        if self._sender is not None:
+        if self._proc is not None and self._proc.is_alive() and not self._answered:
+            self._proc.terminate()  # unfinished (a failure here or there): not needed
+        if self._sender is not None:  # a send to the ended child fails; a waiting get ends
             self._outbox.put(None)
             self._sender.join(timeout=5.0)
             self._sender = None
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+        if self._proc is not None:
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join()
+            self._proc = None
