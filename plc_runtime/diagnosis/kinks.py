@@ -42,6 +42,7 @@ Evidence:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,6 +77,7 @@ class KinkResult:
         }
 
 
+@functools.cache
 def kink_kernel(w: int) -> Array:
     """Filter of ``2 w + 1`` taps whose output at ``k`` is the slope change at ``k`` of the
     least-squares fit ``a + b t + c t^2 + d max(t, 0)`` over ``t = -w .. w`` (the ``d``
@@ -83,7 +85,9 @@ def kink_kernel(w: int) -> Array:
     (a healthy valve following a ramping OP bends the level smoothly)."""
     t = np.arange(-w, w + 1, dtype=np.float64)
     x = np.column_stack([np.ones_like(t), t, t * t, np.maximum(t, 0.0)])
-    return np.asarray(np.linalg.pinv(x)[3], dtype=np.float64)
+    c = np.array(np.linalg.pinv(x)[3], dtype=np.float64)
+    c.flags.writeable = False  # cached: one per window, shared by every call
+    return c
 
 
 def slope_change(pv: Array, w: int) -> Array:
