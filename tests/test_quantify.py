@@ -50,20 +50,7 @@ def test_bar_quantification_within_25_percent(
         assert row["identified_as"] == "he", row["sse_by_model"]
 
 
-_VERDICT_XFAIL = pytest.mark.xfail(
-    strict=False,
-    reason="He 20/8: He's curve fit on the PV gives SI 0.13 (no stiction) and the bicoherence is "
-    "undecided (even/odd harmonics 0.03); on the rig's resolved cycle the limit-cycle rule "
-    "decides, so 'no stiction', although the index (0.9998 since the level kinks) says "
-    "stiction (docs/diagnosis.md)",
-)
-
-
-@pytest.mark.parametrize(
-    "case",
-    [pytest.param(c, marks=_VERDICT_XFAIL) if c.model == "he" else c for c in BAR],
-    ids=[c.name for c in BAR],
-)
+@pytest.mark.parametrize("case", BAR, ids=[c.name for c in BAR])
 def test_bar_verdicts(case: Case, bar_recordings: dict[str, dict[str, np.ndarray]]) -> None:
     row = evaluate(case, bar_recordings[case.name], DT, quantify=False)
     want = "stiction" if case.kind == "stiction" else "no stiction"

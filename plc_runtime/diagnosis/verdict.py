@@ -21,7 +21,9 @@ one says stiction and another no stiction the evidence conflicts (``inconclusive
 the verdict is "no stiction" (weak evidence). On an oscillating window of an *integrating*
 loop whose cycle is resolved (``limit_cycle_decides`` in the package: >= 50 samples a period,
 >= 15 periods) the published limit-cycle tests (Horch, He, Choudhury) decide when they are not
-tied: the
+tied, except that a lone test (a majority of one) does not overrule an index whose log-odds
+are :data:`CLEAR_INDEX_LOGIT` beyond the class's threshold (the bar's He 20/8 valve: index
+0.9998, He's curve fit on the level reading the cycle as a sine); the
 generated level families hold too few sticky limit cycles to weigh them (the fitted curve-fit
 weight came out negative there), while on the rig's integrating tank they were validated by the
 sweep (docs/diagnosis.md); a tie falls back to the index. :func:`plc_runtime.diagnosis.diagnose`
@@ -52,6 +54,9 @@ STICTION_AT: dict[str, float] = {
     "lagging": 0.715,
 }
 NO_STICTION_GAP = 0.2
+# a lone limit-cycle test does not overrule an index whose log-odds are this far beyond the
+# class's threshold (docs/diagnosis.md, fifth round)
+CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
             "kink_consistency", "kink_share")  # fmt: skip
@@ -196,6 +201,24 @@ def method_decisions(feats: dict[str, float], votes: list[Vote]) -> dict[str, st
     return out
 
 
+def _logit(p: float) -> float:
+    p = min(max(p, 1e-12), 1.0 - 1e-12)
+    return math.log(p / (1.0 - p))
+
+
+def _lone_test_against_clear_index(margin: int, index: float, cls: str) -> bool:
+    """True when the limit-cycle tests' majority is a single test (``margin`` +1 or -1) and the
+    index says the opposite clearly: its log-odds at least :data:`CLEAR_INDEX_LOGIT` beyond the
+    class's threshold (odds e^2, about 7 times the threshold's). Two tests that agree against
+    none always decide."""
+    beyond = _logit(index) - _logit(STICTION_AT[cls])
+    if margin == -1:
+        return beyond >= CLEAR_INDEX_LOGIT
+    if margin == 1:
+        return beyond <= -CLEAR_INDEX_LOGIT
+    return False
+
+
 def decide(
     index: float,
     decisions: dict[str, str],
@@ -206,7 +229,9 @@ def decide(
     """(verdict, reason) from the index and the methods' decisions (see the module docs).
 
     ``limit_cycle_votes`` (given for an oscillating window of an integrating loop): when more of
-    them say stiction than no stiction, or the reverse, they decide (see the module docs)."""
+    them say stiction than no stiction, or the reverse, they decide, unless the majority is one
+    test and the index clearly says the opposite (:func:`_lone_test_against_clear_index`; see
+    the module docs)."""
     yes = sorted(k for k, v in decisions.items() if v == "stiction")
     no = sorted(k for k, v in decisions.items() if v == "no stiction")
     osc = "oscillating" if oscillating else "not oscillating (a data fact, not a 'no')"
@@ -216,7 +241,7 @@ def decide(
     if limit_cycle_votes:
         y = [v.test for v in limit_cycle_votes if v.decision == "stiction"]
         n = [v.test for v in limit_cycle_votes if v.decision == "no stiction"]
-        if len(y) != len(n):
+        if len(y) != len(n) and not _lone_test_against_clear_index(len(y) - len(n), index, cls):
             verdict = "stiction" if len(y) > len(n) else "no stiction"
             return verdict, (
                 f"integrating loop with a limit cycle: the limit-cycle tests decide "
