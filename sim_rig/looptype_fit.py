@@ -2,10 +2,13 @@
 multinomial logistic model over :data:`~plc_runtime.diagnosis.looptype.FEATURES` on the judged
 windows of the train split, and its 5-fold check by loop (issue 23).
 
-    python -m sim_rig.looptype_fit /work/notes/trainwin.pkl      # prints the constants, the check
+    python -m sim_rig.looptype_fit                  # prints the constants and the check
+    python -m sim_rig.looptype_fit --save w.pkl     # ... and keeps the windows for a rerun
+    python -m sim_rig.looptype_fit w.pkl            # from kept windows
 
-The pickle is a list of dicts with ``pv``, ``op``, ``dt``, ``lt`` (true type), ``prof``,
-``label``, ``judged`` (the analysis windows chosen by the quality step). Train split only.
+The windows are the analysis windows the quality step chooses on the train split (800 mixed
++ 500 dcs10 loops, the verdict's own fit rows; about 2.5 min to simulate): dicts with ``pv``,
+``op``, ``dt``, ``lt`` (true type), ``prof``, ``label``, ``judged``. Train split only.
 """
 
 from __future__ import annotations
@@ -51,9 +54,34 @@ def predict(model: tuple[Array, Array, Array], x: Array) -> NDArray[np.int64]:
     return np.asarray((w[:, 0] + ((x - mu) / sd) @ w[:, 1:].T).argmax(axis=1))
 
 
-def load(path: str) -> tuple[Array, NDArray[np.int64], list[dict[str, Any]]]:
-    with open(path, "rb") as f:
-        wins = [w for w in pickle.load(f) if w["judged"] and len(w["pv"]) >= MIN_SAMPLES_ARX]
+def train_windows() -> list[dict[str, Any]]:
+    """The quality step's windows of the train loops the verdict's weights are fitted on."""
+    from plc_runtime.diagnosis.quality import assess
+
+    from .loop_families import generate
+
+    out: list[dict[str, Any]] = []
+    for prof, n in (("dcs10", 500), ("mixed", 800)):
+        for g in generate(n, 0, "train", profile=prof):
+            q, sp, pv, op = assess(g.sp, g.pv, g.op, g.case.dt_s, np.asarray(g.auto, bool))
+            out.append({"name": g.name, "prof": prof, "lt": g.loop_type, "label": g.label,
+                        "dt": g.case.dt_s, "judged": q.judged, "sp": sp, "pv": pv,
+                        "op": op})  # fmt: skip
+    return out
+
+
+def load(
+    path: str | None, save: str | None = None
+) -> tuple[Array, NDArray[np.int64], list[dict[str, Any]]]:
+    if path is None:
+        every = train_windows()
+        if save:
+            with open(save, "wb") as f:
+                pickle.dump(every, f)
+    else:
+        with open(path, "rb") as f:
+            every = pickle.load(f)
+    wins = [w for w in every if w["judged"] and len(w["pv"]) >= MIN_SAMPLES_ARX]
     x = np.array([data_features(np.asarray(w["pv"], float), np.asarray(w["op"], float),
                                 float(w["dt"])) for w in wins])  # fmt: skip
     y = np.array([CLASS_OF[w["lt"]] for w in wins])
@@ -62,10 +90,11 @@ def load(path: str) -> tuple[Array, NDArray[np.int64], list[dict[str, Any]]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("windows")
+    ap.add_argument("windows", nargs="?", help="kept windows (default: simulate them)")
+    ap.add_argument("--save", help="keep the simulated windows in this pickle")
     ap.add_argument("--folds", type=int, default=5)
     a = ap.parse_args(argv)
-    x, y, wins = load(a.windows)
+    x, y, wins = load(a.windows, a.save)
     out = np.zeros(len(y), dtype=int)
     fold = np.arange(len(y)) % a.folds  # one window per loop: folds by loop
     for f in range(a.folds):

@@ -12,6 +12,7 @@ from plc_runtime.diagnosis.looptype import (
     GUESSES,
     MIN_SAMPLES_ARX,
     _ccf,
+    at_fitted_sample_time,
     class_scores,
     data_features,
     from_data,
@@ -117,3 +118,17 @@ def test_the_impulse_response_of_a_known_arx_model_is_recovered() -> None:
         y[k] = 0.5 * y[k - 1] + 2.0 * u[k - 2] + 0.01 * rng.standard_normal()
     g = impulse_response(np.cumsum(y), np.cumsum(u))
     assert np.allclose(g[:5], [0.0, 2.0, 1.0, 0.5, 0.25], atol=0.02)
+
+
+def test_a_fast_record_is_read_at_the_fitted_sample_time() -> None:
+    """The rig's 0.2 s record is guessed from its 1 s block means (the model's features are
+    read per sample and were fitted on 1-60 s records)."""
+    rng = np.random.default_rng(3)
+    pv = np.cumsum(rng.standard_normal(2000)) * 0.01 + 15.0
+    op = 50.0 + rng.standard_normal(2000)
+    slow_pv, slow_op, slow_dt = at_fitted_sample_time(pv, op, 0.2)
+    assert slow_dt == pytest.approx(1.0) and slow_pv.size == 400
+    np.testing.assert_allclose(slow_pv, pv.reshape(-1, 5).mean(axis=1))
+    assert from_data(pv, op, 0.2) == from_data(slow_pv, slow_op, 1.0)
+    same = at_fitted_sample_time(pv, op, 10.0)
+    assert same[0] is pv and same[2] == 10.0

@@ -23,7 +23,7 @@ textbook direct closed-loop method, Ljung 1999, System Identification, ch. 13):
   spread) of the PV and of the OP (a level loop's high gain puts the PV's noise into the OP).
 
 Weights (:data:`WEIGHTS`) fitted on the judged train windows of issue 23's generated families
-(``python -m sim_rig.looptype_fit /work/notes/trainwin.pkl``, L2 0.01). 5-fold check by loop
+(``python -m sim_rig.looptype_fit``, L2 0.01). 5-fold check by loop
 (out-of-sample) on 1290 windows: flow/pressure 84.9 % right (the second round's correlation
 rule, in sample: 91.3 %), level 82.7 % (50.4 %), lagging 50.6 % (no such answer before; 37 %
 of them are now called flow, 12 % level, against 25 % level before). Windows under
@@ -44,6 +44,7 @@ INTEGRATING = {"level"}
 GUESSES = ("flow", "level", "analyser")  # what from_data returns, in the order of WEIGHTS' rows
 ARX_NA, ARX_NB, IMPULSE_SAMPLES = 6, 12, 24
 MIN_SAMPLES_ARX = 100  # shorter windows: the cross-correlation guess alone
+MIN_FITTED_DT_S = 1.0  # the fastest sample time of the windows the weights were fitted on
 FEATURES = ("ccf_ratio", "ccf_ratio_lag2", "ccf_ratio_lag2_12", "impulse_1", "impulse_2",
             "impulse_3_6", "impulse_7_24", "impulse_peak_at", "dpv_acf1", "pv_roughness",
             "op_roughness")  # fmt: skip
@@ -204,9 +205,21 @@ def class_scores(pv: Array, op: Array, dt: float) -> Array:
 def from_data(pv: Array, op: Array, dt: float) -> str:
     """``flow`` (self-regulating, fast), ``level`` (integrating) or ``analyser`` (lagging:
     temperature or analyser) guessed from the data (module docstring)."""
+    pv, op, dt = at_fitted_sample_time(pv, op, dt)
     if pv.size < MIN_SAMPLES_ARX:
         return _from_ccf(pv, op, dt)
     return GUESSES[int(np.argmax(class_scores(pv, op, dt)))]
+
+
+def at_fitted_sample_time(pv: Array, op: Array, dt: float) -> tuple[Array, Array, float]:
+    """The record at a sample time the model was fitted on: faster records (the rig's 0.2 s)
+    are averaged over blocks of ``ceil(MIN_FITTED_DT_S / dt)`` samples (the roughness and the
+    impulse response are read per sample, so they depend on the sample time)."""
+    k = int(np.ceil(MIN_FITTED_DT_S / dt - 1e-9))
+    if k <= 1:
+        return pv, op, dt
+    m = (pv.size // k) * k
+    return pv[:m].reshape(-1, k).mean(axis=1), op[:m].reshape(-1, k).mean(axis=1), dt * k
 
 
 def resolve(
