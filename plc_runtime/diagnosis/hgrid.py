@@ -1,0 +1,216 @@
+"""Hammerstein grid test: does a dead band in front of a linear model explain the PV better?
+
+After Srinivasan, Rengaswamy, Narasimhan & Miller (2005), "Control loop performance assessment.
+2. Hammerstein model approach for stiction diagnosis", Ind. Eng. Chem. Res. 44:6719: the
+recorded OP drives a stiction block, whose output (the stem estimate) drives a linear model of
+the process; the stiction parameter is searched on a grid, the linear part fitted by least
+squares for every grid point, and a band clearly better than none says stiction. The paper's
+exact statistic was not available to us: what follows is **our formulation**.
+
+* Stiction block: a one-parameter dead band (backlash) of width ``d`` (OP units, % of span):
+  the stem stays until the OP is more than ``d/2`` away, then follows it at ``d/2``. ``d = 0``
+  is the linear model. The grid is 0 plus ``N_BANDS`` bands spaced geometrically from 0.1 %
+  of the OP's recorded range to the whole range.
+* Linear part: an ARX model, ``A(q) y(k) = B(q) x(k - delay) + c``, ``NA`` AR terms (so slow
+  loads and the loop's own oscillation go into the model, not into the band), ``NB`` input
+  terms, an offset; ``y`` is the PV (self-regulating) or its first difference (integrating:
+  the level's rate of change is what the stem sets). The input delay is searched on a grid
+  (1 .. a quarter of the window, geometric) for every band, the best kept. Fitted by least
+  squares: the AR lags and the offset are common to every candidate, so they are projected
+  out once and each candidate costs an ``NB x NB`` solve (batched).
+* Evidence: ``reduction = 1 - SSE_best / SSE_linear`` (SSE_linear: ``d = 0`` at its own best
+  delay) and ``lr = n ln(SSE_linear / SSE_best)``, the likelihood ratio for Gaussian residuals
+  (chi-squared, about 1 degree of freedom for the band, under a linear loop; the grid search
+  makes it a little larger). The band found is reported in OP units and as a share of the
+  OP's recorded range.
+
+Equation-error bias: in closed loop the OP carries the PV's noise, so the input delay starts
+at one sample (the OP at k is computed from the PV at k); with AR terms the load becomes part
+of the noise model, which an ARX only approximates: a healthy loop with a slow sinusoidal
+load gains a little from a small band (the tests and ``sim_rig.hgrid_study`` measure it).
+Pure numpy, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .signals import Array, finite_or_none
+
+NA = 6  # AR terms
+NB = 4  # input terms
+J_SHARES = (0.0,)  # slip jump J / band S on the grid (0: a pure dead band; 0.5, 1 tried: no gain)
+N_BANDS = 24  # bands on the grid besides 0
+MIN_SAMPLES = 60
+
+
+@dataclass(frozen=True)
+class HGridResult:
+    reduction: float  # 1 - SSE_best / SSE_linear, in [0, 1]; NaN when undefined
+    lr: float  # n ln(SSE_linear / SSE_best)
+    band: float  # d of the best band (OP units); 0 when no band helps
+    band_share: float  # band / the OP's recorded range
+    jump: float  # J of the best candidate (OP units): the slip beyond the dead band
+    delay: int  # input delay of the best band's model (samples)
+    linear_delay: int
+    n: int  # residuals
+    sse_linear: float
+    sse_best: float
+    kind: str  # "pv" | "pv difference"
+    source: str = (
+        "after Srinivasan, Rengaswamy, Narasimhan & Miller (2005), Ind. Eng. Chem. Res. "
+        "44:6719 (our formulation)"
+    )
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "reduction": finite_or_none(self.reduction),
+            "lr": finite_or_none(self.lr),
+            "band": finite_or_none(self.band),
+            "band_share": finite_or_none(self.band_share),
+            "jump": finite_or_none(self.jump),
+            "delay": self.delay,
+            "linear_delay": self.linear_delay,
+            "n": self.n,
+            "sse_linear": finite_or_none(self.sse_linear),
+            "sse_best": finite_or_none(self.sse_best),
+            "kind": self.kind,
+            "source": self.source,
+        }
+
+
+def backlash(u: Array, bands: Array) -> Array:
+    """Stem estimates (len(u) x len(bands)): a dead band of width ``bands[j]`` on ``u``, the
+    stem starting at ``u[0]`` (a band of 0 is ``u`` itself)."""
+    h = 0.5 * np.asarray(bands, dtype=np.float64)
+    lo = u[:, None] - h[None, :]
+    hi = u[:, None] + h[None, :]
+    x = np.empty_like(lo)
+    s = np.full(h.size, u[0])
+    for k in range(u.size):
+        np.maximum(s, lo[k], out=s)
+        np.minimum(s, hi[k], out=s)
+        x[k] = s
+    return x
+
+
+def band_grid(op: Array) -> Array:
+    """0 and ``N_BANDS`` geometric bands from 0.1 % of the OP's range to the range."""
+    span = float(np.ptp(op))
+    if span <= 0.0:
+        return np.zeros(1)
+    return np.concatenate([[0.0], span * np.geomspace(1e-3, 1.0, N_BANDS)])
+
+
+def delay_grid(n: int) -> list[int]:
+    """Input delays tried (samples): 1, 2, 3, ... geometric up to a quarter of the window."""
+    top = max(1, min(n // 4, 60))
+    g = np.unique(np.round(np.geomspace(1.0, top, 12)).astype(int))
+    return [int(v) for v in g]
+
+
+def stick_slip(u: Array, fs: Array, fd: Array) -> Array:
+    """Stem estimates (len(u) x len(fs)) through He, Wang, Pottmann & Qin's (2007) two-parameter
+    block: the stem stays until the OP is more than ``fs`` away, then moves to ``fd`` short of
+    it; ``fd = fs`` is a dead band of width ``2 fs``, ``fd = 0`` a full slip. In Kano's terms
+    ``S = fs + fd``, ``J = fs - fd``. The stem starts at ``u[0]``."""
+    fs = np.asarray(fs, dtype=np.float64)
+    fd = np.asarray(fd, dtype=np.float64)
+    x = np.empty((u.size, fs.size))
+    s = np.full(fs.size, u[0])
+    for k in range(u.size):
+        e = u[k] - s
+        move = np.abs(e) > fs
+        s = np.where(move, u[k] - np.copysign(fd, e), s)
+        x[k] = s
+    return x
+
+
+def _undefined(kind: str, n: int) -> HGridResult:
+    nan = float("nan")
+    return HGridResult(nan, nan, nan, nan, nan, 0, 0, n, nan, nan, kind)
+
+
+def orthonormal(z: Array) -> Array:
+    """An orthonormal basis of the columns of ``z`` (n x p, p small) by CholeskyQR2, in einsum
+    (no BLAS call: OpenBLAS threads on these sizes cost 10x under load)."""
+    q = z
+    for _ in range(2):
+        c = np.einsum("ni,nj->ij", q, q)
+        c += 1e-12 * np.trace(c) * np.eye(c.shape[0])
+        inv = np.linalg.inv(np.linalg.cholesky(c))
+        q = np.einsum("nj,ij->ni", q, inv)
+    return np.asarray(q, dtype=np.float64)
+
+
+def grid_sse(y: Array, x: Array, delays: list[int]) -> Array:
+    """SSE (len(delays) x candidates) of ``y(k) = sum a_i y(k-i) + sum b_j x(k-d-j) + c`` by
+    least squares, ``x`` one column per candidate stem; ``y`` and ``x`` aligned in time. The AR
+    lags and the offset are common: projected out once; per candidate an NB x NB solve."""
+    n = y.size
+    m = max(NA, max(delays) + NB - 1)
+    t = np.arange(m, n)
+    q = orthonormal(np.column_stack([y[t - i] for i in range(1, NA + 1)] + [np.ones(t.size)]))
+    r = y[t] - np.einsum("np,p->n", q, np.einsum("np,n->p", q, y[t]))
+    rr = float(r @ r)
+    out = np.empty((len(delays), x.shape[1]))
+    for i, d in enumerate(delays):
+        xs = np.stack([x[t - d - j] for j in range(NB)], axis=2)  # (n, K, NB)
+        xs -= np.einsum("np,pkb->nkb", q, np.einsum("np,nkb->pkb", q, xs))
+        g = np.einsum("nka,nkb->kab", xs, xs)
+        h = np.einsum("nka,n->ka", xs, r)
+        g += (1e-12 * np.trace(g, axis1=1, axis2=2) + 1e-300)[:, None, None] * np.eye(NB)
+        sol = np.linalg.solve(g, h[:, :, None])[:, :, 0]
+        out[i] = rr - np.einsum("ka,ka->k", h, sol)
+    return np.maximum(out, 0.0)
+
+
+def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
+    """The Hammerstein grid test on a gap-free automatic window (``dt`` is not needed by the
+    discrete model; kept for the diagnosis' common signature)."""
+    del dt
+    pv = np.asarray(pv, dtype=np.float64)
+    op = np.asarray(op, dtype=np.float64)
+    kind = "pv difference" if integrating else "pv"
+    if pv.size < MIN_SAMPLES or pv.size != op.size:
+        return _undefined(kind, 0)
+    grid = band_grid(op)
+    if grid.size == 1 or np.ptp(pv) <= 0.0:
+        return _undefined(kind, 0)
+    scale = float(np.std(pv)) or 1.0
+    bands = np.concatenate([[0.0]] + [grid[1:]] * len(J_SHARES))
+    jumps = np.concatenate([[0.0]] + [share * grid[1:] for share in J_SHARES])
+    stems = stick_slip(op, 0.5 * (bands + jumps), 0.5 * (bands - jumps))
+    if integrating:
+        y, x = np.diff(pv) / scale, stems[1:]
+    else:
+        y, x = pv / scale, stems
+    x = (x - float(np.mean(op))) / float(np.std(op))
+    delays = delay_grid(y.size)
+    sse = grid_sse(y, x, delays)
+    per_band = sse.min(axis=0)
+    best_delay = sse.argmin(axis=0)
+    j = 1 + int(np.argmin(per_band[1:]))
+    n = y.size - max(NA, max(delays) + NB - 1)
+    lin, best = float(per_band[0]), float(per_band[j])
+    if not lin > 0.0:
+        return _undefined(kind, n)
+    if best >= lin:
+        j, best = 0, lin
+    lr = n * float(np.log(lin / max(best, 1e-300)))
+    return HGridResult(
+        reduction=1.0 - best / lin,
+        lr=lr,
+        band=float(bands[j]),
+        band_share=float(bands[j] / grid[-1]),
+        jump=float(jumps[j]),
+        delay=delays[int(best_delay[j])],
+        linear_delay=delays[int(best_delay[0])],
+        n=n,
+        sse_linear=lin * scale**2,
+        sse_best=best * scale**2,
+        kind=kind,
+    )

@@ -1,0 +1,92 @@
+"""The Hammerstein grid test (after Srinivasan et al. 2005; our formulation) on loops written
+out by hand: a sticky valve's band is found, a healthy valve's is not."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from plc_runtime.diagnosis.hgrid import backlash, hammerstein_test, stick_slip
+
+
+def first_order_loop(
+    band: float, integrating: bool, n: int = 720, seed: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
+    """A PI loop around a first-order (or integrating) process at 1 s, PV noise 0.05, a slow
+    random-walk load; the stem follows OP through a dead band of width ``band`` (0: healthy),
+    set-point steps every 120 samples. Returns (pv, op)."""
+    rng = np.random.default_rng(seed)
+    pv, op = np.empty(n), np.empty(n)
+    y, stem, u, load, sp = 50.0, 50.0, 50.0, 0.0, 50.0
+    kc, ti = (0.4, 20.0) if integrating else (0.5, 8.0)
+    integ = u
+    for k in range(n):
+        if k % 120 == 0:
+            sp = 50.0 + rng.choice([-3.0, 3.0])
+        load += 0.002 * rng.standard_normal()
+        if integrating:
+            y += 0.05 * (stem - 50.0) + load
+        else:
+            y += (stem + load - y) / 5.0
+        meas = y + 0.05 * rng.standard_normal()
+        e = sp - meas
+        integ += kc * e / ti
+        u = float(np.clip(integ + kc * e, 0.0, 100.0))
+        if abs(u - stem) > band / 2.0:  # the dead band: the stem trails OP by band/2
+            stem = u - np.sign(u - stem) * band / 2.0
+        pv[k], op[k] = meas, u
+    return pv, op
+
+
+def test_a_sticky_self_regulating_loop_shows_its_band() -> None:
+    pv, op = first_order_loop(2.0, False)
+    r = hammerstein_test(pv, op, 1.0, False)
+    assert r.reduction > 0.1
+    assert r.lr > 15.0  # far beyond chi2(1)'s 3.84
+    assert 1.0 < r.band < 3.0
+
+
+def test_a_healthy_self_regulating_loop_shows_none() -> None:
+    pv, op = first_order_loop(0.0, False)
+    r = hammerstein_test(pv, op, 1.0, False)
+    assert r.reduction < 0.005
+    assert r.lr < 3.84
+
+
+def test_a_sticky_integrating_loop_shows_its_band() -> None:
+    pv, op = first_order_loop(2.0, True)
+    r = hammerstein_test(pv, op, 1.0, True)
+    assert r.kind == "pv difference"
+    assert r.reduction > 0.02  # the differenced level noise dominates the residual
+    assert r.lr > 15.0
+    assert 1.0 < r.band < 3.0
+
+
+def test_a_healthy_integrating_loop_shows_none() -> None:
+    pv, op = first_order_loop(0.0, True)
+    r = hammerstein_test(pv, op, 1.0, True)
+    assert r.reduction < 0.005
+    assert r.lr < 3.84
+
+
+def test_the_two_parameter_block_with_no_jump_is_the_dead_band() -> None:
+    u = np.array([0.0, 1.0, 2.0, 1.5, 0.5, -1.0, 0.0])
+    d = np.array([0.0, 1.0, 2.0])
+    x = stick_slip(u, d / 2.0, d / 2.0)
+    np.testing.assert_allclose(x, backlash(u, d))
+    np.testing.assert_allclose(x[:, 0], u)
+    np.testing.assert_allclose(x[:, 1], [0.0, 0.5, 1.5, 1.5, 1.0, -0.5, -0.5])
+
+
+def test_the_result_is_strict_json_also_when_undefined() -> None:
+    pv, op = first_order_loop(2.0, False)
+    for r in (
+        hammerstein_test(pv, op, 1.0, False),
+        hammerstein_test(pv[:20], op[:20], 1.0, False),
+        hammerstein_test(pv, np.full(pv.size, 40.0), 1.0, True),
+    ):
+        doc = r.as_dict()
+        json.dumps(doc, allow_nan=False)
+        assert set(doc) >= {"reduction", "lr", "band", "band_share", "jump", "source"}
+    assert hammerstein_test(pv[:20], op[:20], 1.0, False).as_dict()["reduction"] is None
