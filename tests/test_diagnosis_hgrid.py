@@ -88,5 +88,5 @@ def test_the_result_is_strict_json_also_when_undefined() -> None:
     ):
         doc = r.as_dict()
         json.dumps(doc, allow_nan=False)
-        assert set(doc) >= {"reduction", "lr", "band", "band_share", "jump", "source"}
+        assert set(doc) >= {"reduction", "reductions", "lr", "band", "band_share", "jump", "source"}
     assert hammerstein_test(pv[:20], op[:20], 1.0, False).as_dict()["reduction"] is None

@@ -5,30 +5,37 @@ After Srinivasan, Rengaswamy, Narasimhan & Miller (2005), "Control loop performa
 recorded OP drives a stiction block, whose output (the stem estimate) drives a linear model of
 the process; the stiction parameter is searched on a grid, the linear part fitted by least
 squares for every grid point, and a band clearly better than none says stiction. The paper's
-exact statistic was not available to us: what follows is **our formulation**.
+exact statistic and model orders were not available to us: what follows is **our
+formulation**.
 
 * Stiction block: a one-parameter dead band (backlash) of width ``d`` (OP units, % of span):
   the stem stays until the OP is more than ``d/2`` away, then follows it at ``d/2``. ``d = 0``
   is the linear model. The grid is 0 plus ``N_BANDS`` bands spaced geometrically from 0.1 %
-  of the OP's recorded range to the whole range.
+  of the OP's recorded range to the whole range. (He et al.'s two-parameter block, Kano's
+  S and J, with J/S in {0.5, 1} added to the grid, was tried: no gain, 3x the time;
+  :data:`J_SHARES` keeps it reachable.)
 * Linear part: an ARX model, ``A(q) y(k) = B(q) x(k - delay) + c``, ``NA`` AR terms (so slow
   loads and the loop's own oscillation go into the model, not into the band), ``NB`` input
   terms, an offset; ``y`` is the PV (self-regulating) or its first difference (integrating:
   the level's rate of change is what the stem sets). The input delay is searched on a grid
-  (1 .. a quarter of the window, geometric) for every band, the best kept. Fitted by least
-  squares: the AR lags and the offset are common to every candidate, so they are projected
-  out once and each candidate costs an ``NB x NB`` solve (batched).
+  (1 .. a quarter of the window, geometric, ``N_DELAYS``) for every band, the best kept.
+  Least squares: the AR lags and the offset are common to every candidate, so they are
+  projected out once and each candidate costs an ``NB x NB`` solve (batched).
+* Rates: the fit is made at the recorded rate and at half of it (``RATES``: the PV's every
+  second sample, the stems' block means), because a one-step-ahead error at a rate fast
+  against the process is mostly noise and AR part; the evidence is the mean over the rates.
 * Evidence: ``reduction = 1 - SSE_best / SSE_linear`` (SSE_linear: ``d = 0`` at its own best
-  delay) and ``lr = n ln(SSE_linear / SSE_best)``, the likelihood ratio for Gaussian residuals
-  (chi-squared, about 1 degree of freedom for the band, under a linear loop; the grid search
-  makes it a little larger). The band found is reported in OP units and as a share of the
-  OP's recorded range.
+  delay), averaged over the rates; ``lr = n ln(SSE_linear / SSE_best)`` at the recorded rate,
+  the likelihood ratio for white Gaussian residuals (about chi-squared with 1 degree of
+  freedom under a linear loop; the grid search makes it a little larger). The band is the
+  one of the rate with the larger reduction, in OP units and as a share of the OP's range.
 
 Equation-error bias: in closed loop the OP carries the PV's noise, so the input delay starts
-at one sample (the OP at k is computed from the PV at k); with AR terms the load becomes part
-of the noise model, which an ARX only approximates: a healthy loop with a slow sinusoidal
-load gains a little from a small band (the tests and ``sim_rig.hgrid_study`` measure it).
-Pure numpy, no I/O.
+at one sample (the OP at k is computed from the PV at k); the AR terms make the load part of
+the noise model, which an ARX only approximates. Measured on the train families
+(``python -m sim_rig.hgrid_study``): healthy loops with a sinusoidal load or an over-tuned
+controller score like the other healthy ones. Pure numpy (einsum, no BLAS matmul: OpenBLAS's
+threads cost 10x under load on these sizes), no I/O.
 """
 
 from __future__ import annotations
@@ -42,23 +49,24 @@ from .signals import Array, finite_or_none
 
 NA = 6  # AR terms
 NB = 4  # input terms
-J_SHARES = (0.0,)  # slip jump J / band S on the grid (0: a pure dead band; 0.5, 1 tried: no gain)
 N_BANDS = 24  # bands on the grid besides 0
+N_DELAYS = 8  # input delays on the grid (at most)
+J_SHARES = (0.0,)  # slip jump J over band S on the grid (0: the dead band alone)
+RATES = (1, 2)  # decimation factors of the fits averaged
 MIN_SAMPLES = 60
 
 
 @dataclass(frozen=True)
 class HGridResult:
-    reduction: float  # 1 - SSE_best / SSE_linear, in [0, 1]; NaN when undefined
-    lr: float  # n ln(SSE_linear / SSE_best)
+    reduction: float  # mean over RATES of 1 - SSE_best / SSE_linear, in [0, 1]; NaN undefined
+    reductions: tuple[float, ...]  # per rate
+    lr: float  # n ln(SSE_linear / SSE_best) at the recorded rate
     band: float  # d of the best band (OP units); 0 when no band helps
     band_share: float  # band / the OP's recorded range
     jump: float  # J of the best candidate (OP units): the slip beyond the dead band
-    delay: int  # input delay of the best band's model (samples)
-    linear_delay: int
-    n: int  # residuals
-    sse_linear: float
-    sse_best: float
+    delay: int  # input delay of the best band's model (samples at its rate)
+    rate: int  # the decimation factor the band comes from
+    n: int  # residuals at the recorded rate
     kind: str  # "pv" | "pv difference"
     source: str = (
         "after Srinivasan, Rengaswamy, Narasimhan & Miller (2005), Ind. Eng. Chem. Res. "
@@ -68,15 +76,14 @@ class HGridResult:
     def as_dict(self) -> dict[str, Any]:
         return {
             "reduction": finite_or_none(self.reduction),
+            "reductions": [finite_or_none(v) for v in self.reductions],
             "lr": finite_or_none(self.lr),
             "band": finite_or_none(self.band),
             "band_share": finite_or_none(self.band_share),
             "jump": finite_or_none(self.jump),
             "delay": self.delay,
-            "linear_delay": self.linear_delay,
+            "rate": self.rate,
             "n": self.n,
-            "sse_linear": finite_or_none(self.sse_linear),
-            "sse_best": finite_or_none(self.sse_best),
             "kind": self.kind,
             "source": self.source,
         }
@@ -108,7 +115,7 @@ def band_grid(op: Array) -> Array:
 def delay_grid(n: int) -> list[int]:
     """Input delays tried (samples): 1, 2, 3, ... geometric up to a quarter of the window."""
     top = max(1, min(n // 4, 60))
-    g = np.unique(np.round(np.geomspace(1.0, top, 12)).astype(int))
+    g = np.unique(np.round(np.geomspace(1.0, top, N_DELAYS)).astype(int))
     return [int(v) for v in g]
 
 
@@ -129,9 +136,19 @@ def stick_slip(u: Array, fs: Array, fd: Array) -> Array:
     return x
 
 
-def _undefined(kind: str, n: int) -> HGridResult:
+def decimate(y: Array, x: Array, factor: int, summed: bool) -> tuple[Array, Array]:
+    """Every ``factor``-th sample of ``y`` (the sum over the block when ``y`` is a difference)
+    and the block means of the stems."""
+    m = (y.size // factor) * factor
+    yb = y[:m].reshape(-1, factor)
+    xb = x[:m].reshape(-1, factor, x.shape[1])
+    yd = yb.sum(axis=1) if summed else yb[:, -1]
+    return np.asarray(yd, dtype=np.float64), np.asarray(xb.mean(axis=1), dtype=np.float64)
+
+
+def _undefined(kind: str) -> HGridResult:
     nan = float("nan")
-    return HGridResult(nan, nan, nan, nan, nan, 0, 0, n, nan, nan, kind)
+    return HGridResult(nan, (), nan, nan, nan, nan, 0, 1, 0, kind)
 
 
 def orthonormal(z: Array) -> Array:
@@ -168,6 +185,30 @@ def grid_sse(y: Array, x: Array, delays: list[int]) -> Array:
     return np.maximum(out, 0.0)
 
 
+@dataclass(frozen=True)
+class _Fit:
+    reduction: float
+    lr: float
+    j: int  # best candidate (0: linear)
+    delay: int
+    n: int
+
+
+def _fit(y: Array, x: Array) -> _Fit | None:
+    delays = delay_grid(y.size)
+    sse = grid_sse(y, x, delays)
+    per_band = sse.min(axis=0)
+    j = 1 + int(np.argmin(per_band[1:]))
+    n = y.size - max(NA, max(delays) + NB - 1)
+    lin, best = float(per_band[0]), float(per_band[j])
+    if not lin > 0.0:
+        return None
+    if best >= lin:
+        j, best = 0, lin
+    lr = n * float(np.log(lin / max(best, 1e-300 * lin)))
+    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n)
+
+
 def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
     """The Hammerstein grid test on a gap-free automatic window (``dt`` is not needed by the
     discrete model; kept for the diagnosis' common signature)."""
@@ -175,42 +216,37 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
     pv = np.asarray(pv, dtype=np.float64)
     op = np.asarray(op, dtype=np.float64)
     kind = "pv difference" if integrating else "pv"
-    if pv.size < MIN_SAMPLES or pv.size != op.size:
-        return _undefined(kind, 0)
+    if pv.size < MIN_SAMPLES * max(RATES) or pv.size != op.size:
+        return _undefined(kind)
     grid = band_grid(op)
     if grid.size == 1 or np.ptp(pv) <= 0.0:
-        return _undefined(kind, 0)
-    scale = float(np.std(pv)) or 1.0
+        return _undefined(kind)
     bands = np.concatenate([[0.0]] + [grid[1:]] * len(J_SHARES))
     jumps = np.concatenate([[0.0]] + [share * grid[1:] for share in J_SHARES])
     stems = stick_slip(op, 0.5 * (bands + jumps), 0.5 * (bands - jumps))
+    scale = float(np.std(pv)) or 1.0
     if integrating:
         y, x = np.diff(pv) / scale, stems[1:]
     else:
         y, x = pv / scale, stems
     x = (x - float(np.mean(op))) / float(np.std(op))
-    delays = delay_grid(y.size)
-    sse = grid_sse(y, x, delays)
-    per_band = sse.min(axis=0)
-    best_delay = sse.argmin(axis=0)
-    j = 1 + int(np.argmin(per_band[1:]))
-    n = y.size - max(NA, max(delays) + NB - 1)
-    lin, best = float(per_band[0]), float(per_band[j])
-    if not lin > 0.0:
-        return _undefined(kind, n)
-    if best >= lin:
-        j, best = 0, lin
-    lr = n * float(np.log(lin / max(best, 1e-300)))
+    fits: list[_Fit] = []
+    for rate in RATES:
+        fit = _fit(*decimate(y, x, rate, integrating)) if rate > 1 else _fit(y, x)
+        if fit is None:
+            return _undefined(kind)
+        fits.append(fit)
+    top = max(range(len(fits)), key=lambda i: fits[i].reduction)
+    f = fits[top]
     return HGridResult(
-        reduction=1.0 - best / lin,
-        lr=lr,
-        band=float(bands[j]),
-        band_share=float(bands[j] / grid[-1]),
-        jump=float(jumps[j]),
-        delay=delays[int(best_delay[j])],
-        linear_delay=delays[int(best_delay[0])],
-        n=n,
-        sse_linear=lin * scale**2,
-        sse_best=best * scale**2,
+        reduction=float(np.mean([g.reduction for g in fits])),
+        reductions=tuple(g.reduction for g in fits),
+        lr=fits[0].lr,
+        band=float(bands[f.j]),
+        band_share=float(bands[f.j] / grid[-1]),
+        jump=float(jumps[f.j]),
+        delay=f.delay,
+        rate=RATES[top],
+        n=fits[0].n,
         kind=kind,
     )
