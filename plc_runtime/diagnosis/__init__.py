@@ -31,6 +31,7 @@ from ..strict_json import json_safe
 from . import looptype
 from .bicoherence import BicoherenceResult, bicoherence_test
 from .curvefit import CurveFitResult, curve_fit_test
+from .hgrid import HGridResult, hammerstein_test
 from .horch import HorchResult, horch_test
 from .identify import Identification, IdentifySettings, identify, linear_time_constant
 from .kinks import kink_test
@@ -122,6 +123,7 @@ class Diagnosis:
     features: dict[str, float] = field(default_factory=dict)
     decisions: dict[str, str] = field(default_factory=dict)
     slopes: SlopeResult | None = None
+    hgrid: HGridResult | None = None
 
     def as_dict(self) -> dict[str, Any]:
         def d(x: Any) -> Any:
@@ -133,6 +135,7 @@ class Diagnosis:
             "kano_2004": d(self.kano),
             "yamashita_2006": d(self.yamashita),
             "damarla_2022": d(self.slopes),
+            "hammerstein_grid": d(self.hgrid),
             "horch": d(self.horch),
             "curve_fit": d(self.curve_fit),
             "curve_fit_other_signal": d(self.curve_fit_other),
@@ -273,6 +276,8 @@ def diagnose(
         if integrating
         else None
     )
+    # a dead band in front of a linear model of the process (reads through lags and loads)
+    hgrid = hammerstein_test(pv_w, op_w, dt, integrating)
     hr = cf = cf_other = bc = None
     votes: list[Vote] = []
     if osc.oscillating:
@@ -306,6 +311,8 @@ def diagnose(
         slopes.jump_share,
         None if kinks is None else kinks.consistency,
         None if kinks is None else kinks.travel_share,
+        hgrid.reduction,
+        hgrid.lr,
     )
     cls = loop_class(lt, lt_src)
     index = stiction_index(feats, cls)
@@ -328,7 +335,7 @@ def diagnose(
     return Diagnosis(
         verdict, reason, dt, pv_a.size, process, osc, op_osc, hr, cf, cf_other, bc, ident,
         votes, index, lt, lt_src, q, kano, episodes, shape, proxy, feats, decisions,
-        slopes,
+        slopes, hgrid,
     )  # fmt: skip
 
 

@@ -43,6 +43,13 @@ def text_report(d: Diagnosis) -> str:
             f"  Kano 2004 stuck ratio: {ka.rho:.2f} ({ka.note})",
             f"  Yamashita 2006 ratio: {ya.rho:.2f}",
         ]
+    hg = d.hgrid
+    if hg is not None and np.isfinite(hg.reduction):
+        lines.append(
+            f"  Hammerstein grid (after Srinivasan et al. 2005): a dead band of "
+            f"{hg.band:.2f} ({100 * hg.band_share:.0f} % of the OP range) cuts the linear model's "
+            f"residual by {100 * hg.reduction:.1f} % (likelihood ratio {hg.lr:.1f})"
+        )
     lines += [
         f"oscillation (control error, Thornhill 2003): {o.reason}; period {o.period_s:.1f} s, "
         f"amplitude {o.amplitude:.3g}, regularity r = {o.regularity:.2f} (> 1), "

@@ -49,9 +49,9 @@ from ..diagnosis_types import VERDICTS
 # out-of-fold index over the class's healthy train loops (5 folds: an in-sample percentile is
 # optimistic); no stiction at or below 0.2 less
 STICTION_AT: dict[str, float] = {
-    "fast": 0.626,
-    "integrating": 0.629,
-    "lagging": 0.715,
+    "fast": 0.644,
+    "integrating": 0.614,
+    "lagging": 0.718,
 }
 NO_STICTION_GAP = 0.2
 # a lone limit-cycle test does not overrule an index whose log-odds are this far beyond the
@@ -59,54 +59,60 @@ NO_STICTION_GAP = 0.2
 CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
-            "kink_consistency", "kink_share")  # fmt: skip
+            "kink_consistency", "kink_share", "hgrid", "hgrid_lr")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
     "fast": {
-        "bias": -1.442,
-        "episode_share": -2.231,
-        "episode_rate": 0.735,
-        "kano_rho": -1.621,
-        "yamashita_rho": 1.125,
-        "oscillating": -2.323,
-        "curve_fit": 8.331,
-        "horch": 0.584,
-        "bicoherence": -0.208,
-        "slope_deficit": -0.444,
-        "jump_share": 5.222,
+        "bias": -2.563,
+        "episode_share": -3.75,
+        "episode_rate": 0.661,
+        "kano_rho": -1.579,
+        "yamashita_rho": 1.201,
+        "oscillating": -2.117,
+        "curve_fit": 7.3,
+        "horch": 0.598,
+        "bicoherence": -0.218,
+        "slope_deficit": -0.996,
+        "jump_share": 5.277,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
+        "hgrid": 0.425,
+        "hgrid_lr": 0.456,
     },
     "integrating": {
-        "bias": -0.806,
-        "episode_share": 2.733,
-        "episode_rate": -0.05,
-        "kano_rho": 7.623,
-        "yamashita_rho": 0.741,
-        "oscillating": -0.168,
-        "curve_fit": 0.922,
+        "bias": -1.832,
+        "episode_share": 2.231,
+        "episode_rate": -0.358,
+        "kano_rho": 7.39,
+        "yamashita_rho": 0.944,
+        "oscillating": -0.107,
+        "curve_fit": 0.317,
         "horch": 0.0,
-        "bicoherence": -0.793,
-        "slope_deficit": -0.537,
-        "jump_share": -1.377,
-        "kink_consistency": 1.137,
-        "kink_share": 3.432,
+        "bicoherence": -0.76,
+        "slope_deficit": -1.054,
+        "jump_share": -0.921,
+        "kink_consistency": 0.997,
+        "kink_share": 3.42,
+        "hgrid": 0.999,
+        "hgrid_lr": 0.09,
     },
     "lagging": {
-        "bias": -1.353,
-        "episode_share": -3.535,
-        "episode_rate": -0.561,
-        "kano_rho": 7.766,
-        "yamashita_rho": 1.298,
-        "oscillating": -1.69,
-        "curve_fit": 3.756,
-        "horch": 1.343,
-        "bicoherence": -0.794,
-        "slope_deficit": -0.399,
-        "jump_share": 1.73,
+        "bias": -2.608,
+        "episode_share": -4.282,
+        "episode_rate": -0.581,
+        "kano_rho": 7.329,
+        "yamashita_rho": 1.496,
+        "oscillating": -1.603,
+        "curve_fit": 2.744,
+        "horch": 1.355,
+        "bicoherence": -0.926,
+        "slope_deficit": -0.87,
+        "jump_share": 1.288,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
+        "hgrid": 1.373,
+        "hgrid_lr": 0.011,
     },
 }
 # per-method decision thresholds (stiction at or above HI, no stiction at or below LO)
@@ -155,10 +161,15 @@ def features(
     jump_share: float | None = None,
     kink_consistency: float | None = None,
     kink_share: float | None = None,
+    hgrid_reduction: float | None = None,
+    hgrid_lr: float | None = None,
 ) -> dict[str, float]:
     """The evidence as finite numbers (undefined evidence counts 0; the slope ratio enters as
     its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence; the slope
-    kinks of :mod:`.kinks` are read on integrating loops only, 0 elsewhere)."""
+    kinks of :mod:`.kinks` are read on integrating loops only, 0 elsewhere; the Hammerstein
+    grid's residual reduction enters as ``log10(0.001 + reduction) + 3`` (0 for none, about 1
+    at 1 %, 2 at 10 %: the reductions of sticky loops span decades) and its likelihood ratio
+    as ``log(1 + lr)``)."""
 
     def fin(x: float | None) -> float:
         return float(x) if x is not None and math.isfinite(x) else 0.0
@@ -178,6 +189,8 @@ def features(
         "jump_share": fin(jump_share),
         "kink_consistency": fin(kink_consistency),
         "kink_share": fin(kink_share),
+        "hgrid": math.log10(1e-3 + max(fin(hgrid_reduction), 0.0)) + 3.0,
+        "hgrid_lr": math.log1p(max(fin(hgrid_lr), 0.0)),
     }
 
 
