@@ -311,3 +311,27 @@ def test_a_level_proxy_band_follows_the_pv_noise_not_the_smoothed_slope() -> Non
     inside = np.minimum(np.abs(p.z - 0.002), np.abs(p.z + 0.004)) <= p.tol
     assert inside.mean() > 0.9, (inside.mean(), p.tol)
     assert abs(-0.004 - 0.002) > 10 * p.tol
+
+
+def test_the_report_figure_of_an_export_with_bad_cells(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--plot`` of an export with bad cells: the figure is drawn over the whole record (it
+    once dropped the bad rows, so the analysed window's indices no longer matched: a crash)."""
+    g = next(iter(generate(1, seed=0, split="validation", profile="dcs10")))
+    csv = tmp_path / "loop_b.csv"
+    _dcs_csv(csv, g)
+    lines = csv.read_text(encoding="utf-8").splitlines()
+    head = lines[0].split(",")
+    pv_col = head.index("PV")
+    for i in (40, 41, 300, 555):  # a historian's bad-value marker in the PV column
+        cells = lines[i].split(",")
+        cells[pv_col] = "Bad Input"
+        lines[i] = ",".join(cells)
+    csv.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    png = tmp_path / "report.png"
+    args = ["diagnose", "--recording", str(csv), "--time", "TIME", "--sp", "SP", "--pv", "PV",
+            "--op", "OP", "--no-quantify", "--plot", str(png)]  # fmt: skip
+    assert cli.main(args) == 0
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "plot written" in capsys.readouterr().err

@@ -238,9 +238,9 @@ def _single(args: argparse.Namespace, path: Path) -> int:
 
         from plc_runtime.diagnosis.report import figure
 
-        ok = np.isfinite(data.sp) & np.isfinite(data.pv) & np.isfinite(data.op)
-        t = data.t[ok]
-        fig = figure(d, t - t[0], data.sp[ok], data.pv[ok], data.op[ok])
+        # the whole record, gaps as NaN (matplotlib breaks the lines there): the diagnosis'
+        # window and episodes index the whole record, so dropping bad rows shifted them
+        fig = figure(d, data.t - data.t[0], data.sp, data.pv, data.op)
         try:
             fig.savefig(args.plot, dpi=110)
         except OSError as exc:
