@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from plc_runtime.diagnosis.hgrid import backlash, hammerstein_test, stick_slip
 
@@ -39,33 +40,22 @@ def first_order_loop(
     return pv, op
 
 
-def test_a_sticky_self_regulating_loop_shows_its_band() -> None:
-    pv, op = first_order_loop(2.0, False)
-    r = hammerstein_test(pv, op, 1.0, False)
-    assert r.reduction > 0.1
+@pytest.mark.parametrize(
+    ("integrating", "min_reduction"),
+    [(False, 0.1), (True, 0.02)],  # a level: the differenced noise dominates the residual
+    ids=["self-regulating", "integrating"],
+)
+def test_a_sticky_loop_shows_its_band_and_a_healthy_one_none(
+    integrating: bool, min_reduction: float
+) -> None:
+    pv, op = first_order_loop(2.0, integrating)
+    r = hammerstein_test(pv, op, 1.0, integrating)
+    assert r.kind == ("pv difference" if integrating else "pv")
+    assert r.reduction > min_reduction
     assert r.lr > 15.0  # far beyond chi2(1)'s 3.84
     assert 1.0 < r.band < 3.0
-
-
-def test_a_healthy_self_regulating_loop_shows_none() -> None:
-    pv, op = first_order_loop(0.0, False)
-    r = hammerstein_test(pv, op, 1.0, False)
-    assert r.reduction < 0.005
-    assert r.lr < 3.84
-
-
-def test_a_sticky_integrating_loop_shows_its_band() -> None:
-    pv, op = first_order_loop(2.0, True)
-    r = hammerstein_test(pv, op, 1.0, True)
-    assert r.kind == "pv difference"
-    assert r.reduction > 0.02  # the differenced level noise dominates the residual
-    assert r.lr > 15.0
-    assert 1.0 < r.band < 3.0
-
-
-def test_a_healthy_integrating_loop_shows_none() -> None:
-    pv, op = first_order_loop(0.0, True)
-    r = hammerstein_test(pv, op, 1.0, True)
+    pv, op = first_order_loop(0.0, integrating)
+    r = hammerstein_test(pv, op, 1.0, integrating)
     assert r.reduction < 0.005
     assert r.lr < 3.84
 
