@@ -132,3 +132,18 @@ def test_a_fast_record_is_read_at_the_fitted_sample_time() -> None:
     assert from_data(pv, op, 0.2) == from_data(slow_pv, slow_op, 1.0)
     same = at_fitted_sample_time(pv, op, 10.0)
     assert same[0] is pv and same[2] == 10.0
+
+
+@pytest.mark.parametrize(("n", "dt"), [(300, 0.02), (2000, 0.001), (70, 0.5)])
+def test_a_short_fast_record_still_gets_a_guess(n: int, dt: float) -> None:
+    """Block means to 1 s leave too few samples: the record as recorded is read instead (the
+    block means once went to the low-pass with 6-9 samples and raised)."""
+    rng = np.random.default_rng(1)
+    pv = 50 + rng.standard_normal(n)
+    op = 40 + np.cumsum(rng.standard_normal(n)) * 0.1
+    assert from_data(pv, op, dt) in GUESSES
+    sp = np.full(n, 50.0)
+    from plc_runtime.diagnosis import DiagnosisSettings, diagnose
+
+    d = diagnose(sp, pv, op, dt, DiagnosisSettings(quantify=False))
+    assert d.loop_type in GUESSES

@@ -63,11 +63,13 @@ def _votes(*decisions: str) -> list[Vote]:
         # on the level reads its cycle as a sine)
         (0.9998, ("no stiction", "undecided", "not applicable"), "stiction"),
         (0.01, ("stiction", "undecided", "not applicable"), "no stiction"),
+        # two against one is a margin of one too
+        (0.9998, ("no stiction", "no stiction", "stiction"), "stiction"),
         # a tie leaves the verdict to the index
         (0.99, ("stiction", "no stiction", "undecided"), "stiction"),
     ],
 )
-def test_a_lone_limit_cycle_test_does_not_overrule_a_clear_index(
+def test_a_margin_of_one_limit_cycle_vote_does_not_overrule_a_clear_index(
     index: float, votes: tuple[str, ...], want: str
 ) -> None:
     cls = "integrating"

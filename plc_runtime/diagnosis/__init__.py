@@ -277,7 +277,7 @@ def diagnose(
         else None
     )
     # a dead band in front of a linear model of the process (reads through lags and loads)
-    hgrid = hammerstein_test(pv_w, op_w, dt, integrating)
+    hgrid = hammerstein_test(pv_w, op_w, dt, integrating, q.pv_step if quant else 0.0)
     hr = cf = cf_other = bc = None
     votes: list[Vote] = []
     if osc.oscillating:

@@ -54,6 +54,14 @@ N_DELAYS = 8  # input delays on the grid (at most)
 J_SHARES = (0.0,)  # slip jump J over band S on the grid (0: the dead band alone)
 RATES = (1, 2)  # decimation factors of the fits averaged
 MIN_SAMPLES = 60
+# the test reads the last MAX_SAMPLES of a longer window: the longest windows its weights were
+# fitted on (1440), and lr = n ln(...) grows with n under any model mismatch; it also bounds
+# the time (10^5 samples took 7 s)
+MAX_SAMPLES = 1440
+# undefined when the PV's quantisation noise is more than this share of the linear model's
+# residual variance (a dead band then fits the quantiser's own steps: a healthy loop's PV
+# rounded to 0.25 % gave a reduction of 0.12)
+MAX_QUANTISATION_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -192,6 +200,7 @@ class _Fit:
     j: int  # best candidate (0: linear)
     delay: int
     n: int
+    linear_mse: float  # the linear model's residual variance (the fitted signal's units)
 
 
 def _fit(y: Array, x: Array) -> _Fit | None:
@@ -206,15 +215,19 @@ def _fit(y: Array, x: Array) -> _Fit | None:
     if best >= lin:
         j, best = 0, lin
     lr = n * float(np.log(lin / max(best, 1e-300 * lin)))
-    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n)
+    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n, lin / n)
 
 
-def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
+def hammerstein_test(
+    pv: Array, op: Array, dt: float, integrating: bool, pv_step: float = 0.0
+) -> HGridResult:
     """The Hammerstein grid test on a gap-free automatic window (``dt`` is not needed by the
-    discrete model; kept for the diagnosis' common signature)."""
+    discrete model; kept for the diagnosis' common signature). ``pv_step``: the PV's
+    quantisation step when it is quantised (0 otherwise); see :data:`MAX_QUANTISATION_SHARE`.
+    Windows longer than :data:`MAX_SAMPLES` are read over their last ``MAX_SAMPLES``."""
     del dt
-    pv = np.asarray(pv, dtype=np.float64)
-    op = np.asarray(op, dtype=np.float64)
+    pv = np.asarray(pv, dtype=np.float64)[-MAX_SAMPLES:]
+    op = np.asarray(op, dtype=np.float64)[-MAX_SAMPLES:]
     kind = "pv difference" if integrating else "pv"
     if pv.size < MIN_SAMPLES * max(RATES) or pv.size != op.size:
         return _undefined(kind)
@@ -228,7 +241,7 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
     if integrating:
         y, x = np.diff(pv) / scale, stems[1:]
     else:
-        y, x = pv / scale, stems
+        y, x = (pv - float(np.mean(pv))) / scale, stems  # centred: the offset column is free
     x = (x - float(np.mean(op))) / float(np.std(op))
     fits: list[_Fit] = []
     for rate in RATES:
@@ -236,6 +249,10 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
         if fit is None:
             return _undefined(kind)
         fits.append(fit)
+    # the quantiser's uniform noise in the fitted signal (a difference carries two of them)
+    quantisation = (pv_step / scale) ** 2 / 12.0 * (2.0 if integrating else 1.0)
+    if quantisation > MAX_QUANTISATION_SHARE * fits[0].linear_mse:
+        return _undefined(kind)
     top = max(range(len(fits)), key=lambda i: fits[i].reduction)
     f = fits[top]
     return HGridResult(

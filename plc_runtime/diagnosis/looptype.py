@@ -44,6 +44,7 @@ INTEGRATING = {"level"}
 GUESSES = ("flow", "level", "analyser")  # what from_data returns, in the order of WEIGHTS' rows
 ARX_NA, ARX_NB, IMPULSE_SAMPLES = 6, 12, 24
 MIN_SAMPLES_ARX = 100  # shorter windows: the cross-correlation guess alone
+MIN_SAMPLES_CCF = 16  # shorter records: no guess (resolve's default)
 MIN_FITTED_DT_S = 1.0  # the fastest sample time of the windows the weights were fitted on
 FEATURES = ("ccf_ratio", "ccf_ratio_lag2", "ccf_ratio_lag2_12", "impulse_1", "impulse_2",
             "impulse_3_6", "impulse_7_24", "impulse_peak_at", "dpv_acf1", "pv_roughness",
@@ -205,9 +206,13 @@ def class_scores(pv: Array, op: Array, dt: float) -> Array:
 def from_data(pv: Array, op: Array, dt: float) -> str:
     """``flow`` (self-regulating, fast), ``level`` (integrating) or ``analyser`` (lagging:
     temperature or analyser) guessed from the data (module docstring)."""
-    pv, op, dt = at_fitted_sample_time(pv, op, dt)
-    if pv.size < MIN_SAMPLES_ARX:
+    slow_pv, slow_op, slow_dt = at_fitted_sample_time(pv, op, dt)
+    if slow_pv.size < MIN_SAMPLES_ARX:
+        # too few block means: the correlation rule, on the record as recorded if need be
+        if slow_pv.size >= MIN_SAMPLES_CCF:
+            return _from_ccf(slow_pv, slow_op, slow_dt)
         return _from_ccf(pv, op, dt)
+    pv, op, dt = slow_pv, slow_op, slow_dt
     return GUESSES[int(np.argmax(class_scores(pv, op, dt)))]
 
 
@@ -234,6 +239,6 @@ def resolve(
         return t, f"from the tag {tag!r}"
     if process != "auto":
         return ("level" if process == "integrating" else "flow"), f"from the process ({process})"
-    if pv.size < 16:
+    if pv.size < MIN_SAMPLES_CCF:
         return "flow", "default (too few samples to guess)"
     return from_data(pv, op, dt), "guessed from the data"

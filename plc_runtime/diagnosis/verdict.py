@@ -21,9 +21,9 @@ one says stiction and another no stiction the evidence conflicts (``inconclusive
 the verdict is "no stiction" (weak evidence). On an oscillating window of an *integrating*
 loop whose cycle is resolved (``limit_cycle_decides`` in the package: >= 50 samples a period,
 >= 15 periods) the published limit-cycle tests (Horch, He, Choudhury) decide when they are not
-tied, except that a lone test (a majority of one) does not overrule an index whose log-odds
-are :data:`CLEAR_INDEX_LOGIT` beyond the class's threshold (the bar's He 20/8 valve: index
-0.9998, He's curve fit on the level reading the cycle as a sine); the
+tied, except that a margin of one vote (one test, or two against one) does not overrule an
+index whose log-odds are :data:`CLEAR_INDEX_LOGIT` beyond the class's threshold (the bar's He
+20/8 valve: index 0.9998, He's curve fit on the level reading the cycle as a sine); the
 generated level families hold too few sticky limit cycles to weigh them (the fitted curve-fit
 weight came out negative there), while on the rig's integrating tank they were validated by the
 sweep (docs/diagnosis.md); a tie falls back to the index. :func:`plc_runtime.diagnosis.diagnose`
@@ -54,8 +54,8 @@ STICTION_AT: dict[str, float] = {
     "lagging": 0.718,
 }
 NO_STICTION_GAP = 0.2
-# a lone limit-cycle test does not overrule an index whose log-odds are this far beyond the
-# class's threshold (docs/diagnosis.md, fifth round)
+# a margin of one limit-cycle vote does not overrule an index whose log-odds are this far beyond
+# the class's threshold (docs/diagnosis.md, fifth round)
 CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
@@ -180,7 +180,10 @@ def features(
         "kano_rho": fin(kano_rho),
         "yamashita_rho": fin(yamashita_rho),
         "oscillating": 1.0 if oscillating else 0.0,
-        "curve_fit": fin(curve_fit_si) - 0.5 if oscillating and curve_fit_si is not None else 0.0,
+        # an undefined SI counts 0 (as SI 0.5: undecided), not -0.5 (which reads as SI 0, "no")
+        "curve_fit": curve_fit_si - 0.5
+        if oscillating and curve_fit_si is not None and math.isfinite(curve_fit_si)
+        else 0.0,
         "horch": _dec(horch) if oscillating else 0.0,
         "bicoherence": _dec(bicoherence) if oscillating else 0.0,
         "slope_deficit": 1.0 - min(max(fin(slope_ratio), 0.0), 1.0)
@@ -219,8 +222,8 @@ def _logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
 
-def _lone_test_against_clear_index(margin: int, index: float, cls: str) -> bool:
-    """True when the limit-cycle tests' majority is a single test (``margin`` +1 or -1) and the
+def _one_vote_against_clear_index(margin: int, index: float, cls: str) -> bool:
+    """True when the limit-cycle tests' majority is one vote (``margin`` +1 or -1) and the
     index says the opposite clearly: its log-odds at least :data:`CLEAR_INDEX_LOGIT` beyond the
     class's threshold (odds e^2, about 7 times the threshold's). Two tests that agree against
     none always decide."""
@@ -243,7 +246,7 @@ def decide(
 
     ``limit_cycle_votes`` (given for an oscillating window of an integrating loop): when more of
     them say stiction than no stiction, or the reverse, they decide, unless the majority is one
-    test and the index clearly says the opposite (:func:`_lone_test_against_clear_index`; see
+    test and the index clearly says the opposite (:func:`_one_vote_against_clear_index`; see
     the module docs)."""
     yes = sorted(k for k, v in decisions.items() if v == "stiction")
     no = sorted(k for k, v in decisions.items() if v == "no stiction")
@@ -254,7 +257,7 @@ def decide(
     if limit_cycle_votes:
         y = [v.test for v in limit_cycle_votes if v.decision == "stiction"]
         n = [v.test for v in limit_cycle_votes if v.decision == "no stiction"]
-        if len(y) != len(n) and not _lone_test_against_clear_index(len(y) - len(n), index, cls):
+        if len(y) != len(n) and not _one_vote_against_clear_index(len(y) - len(n), index, cls):
             verdict = "stiction" if len(y) > len(n) else "no stiction"
             return verdict, (
                 f"integrating loop with a limit cycle: the limit-cycle tests decide "
