@@ -82,20 +82,6 @@ def test_the_result_is_strict_json_also_when_undefined() -> None:
     assert hammerstein_test(pv[:20], op[:20], 1.0, False).as_dict()["reduction"] is None
 
 
-def test_a_coarsely_quantised_healthy_pv_is_not_read_as_a_band() -> None:
-    """A healthy loop whose PV is rounded to 0.5 (its noise is 0.05): the residual is mostly the
-    quantiser's, which a dead band can fit; given the step, the test declines."""
-    pv, op = first_order_loop(0.0, False)
-    rounded = np.round(pv / 0.5) * 0.5
-    free = hammerstein_test(rounded, op, 1.0, False)
-    assert free.reduction > 0.02  # without the step the quantiser reads as a band
-    told = hammerstein_test(rounded, op, 1.0, False, pv_step=0.5)
-    assert np.isnan(told.reduction) and told.as_dict()["reduction"] is None
-    # a step small against the noise changes nothing
-    fine = hammerstein_test(pv, op, 1.0, False, pv_step=0.001)
-    assert fine == hammerstein_test(pv, op, 1.0, False)
-
-
 def test_a_long_record_is_read_over_its_last_max_samples() -> None:
     pv, op = first_order_loop(2.0, False, n=MAX_SAMPLES + 500)
     r = hammerstein_test(pv, op, 1.0, False)

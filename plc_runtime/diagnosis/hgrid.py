@@ -58,10 +58,6 @@ MIN_SAMPLES = 60
 # fitted on (1440), and lr = n ln(...) grows with n under any model mismatch; it also bounds
 # the time (10^5 samples took 7 s)
 MAX_SAMPLES = 1440
-# undefined when the PV's quantisation noise is more than this share of the linear model's
-# residual variance (a dead band then fits the quantiser's own steps: a healthy loop's PV
-# rounded to 0.25 % gave a reduction of 0.12)
-MAX_QUANTISATION_SHARE = 0.25
 
 
 @dataclass(frozen=True)
@@ -200,7 +196,6 @@ class _Fit:
     j: int  # best candidate (0: linear)
     delay: int
     n: int
-    linear_mse: float  # the linear model's residual variance (the fitted signal's units)
 
 
 def _fit(y: Array, x: Array) -> _Fit | None:
@@ -215,7 +210,7 @@ def _fit(y: Array, x: Array) -> _Fit | None:
     if best >= lin:
         j, best = 0, lin
     lr = n * float(np.log(lin / max(best, 1e-300 * lin)))
-    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n, lin / n)
+    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n)
 
 
 def hammerstein_test(
@@ -223,9 +218,13 @@ def hammerstein_test(
 ) -> HGridResult:
     """The Hammerstein grid test on a gap-free automatic window (``dt`` is not needed by the
     discrete model; kept for the diagnosis' common signature). ``pv_step``: the PV's
-    quantisation step when it is quantised (0 otherwise); see :data:`MAX_QUANTISATION_SHARE`.
-    Windows longer than :data:`MAX_SAMPLES` are read over their last ``MAX_SAMPLES``."""
-    del dt
+    quantisation step when it is quantised (0 otherwise), read for no decision yet: a guard
+    that declined when the quantiser's variance exceeded a quarter of the linear residual
+    zeroed the evidence of 22 % of the train level loops and cost 12 points of out-of-fold
+    level detection, so it was dropped (docs/diagnosis.md, fifth round: a coarsely quantised,
+    noise-free healthy PV can read as a band). Windows longer than :data:`MAX_SAMPLES` are
+    read over their last ``MAX_SAMPLES``."""
+    del dt, pv_step
     pv = np.asarray(pv, dtype=np.float64)[-MAX_SAMPLES:]
     op = np.asarray(op, dtype=np.float64)[-MAX_SAMPLES:]
     kind = "pv difference" if integrating else "pv"
@@ -249,10 +248,6 @@ def hammerstein_test(
         if fit is None:
             return _undefined(kind)
         fits.append(fit)
-    # the quantiser's uniform noise in the fitted signal (a difference carries two of them)
-    quantisation = (pv_step / scale) ** 2 / 12.0 * (2.0 if integrating else 1.0)
-    if quantisation > MAX_QUANTISATION_SHARE * fits[0].linear_mse:
-        return _undefined(kind)
     top = max(range(len(fits)), key=lambda i: fits[i].reduction)
     f = fits[top]
     return HGridResult(
