@@ -1,11 +1,12 @@
 """How well the Hammerstein grid test (:mod:`plc_runtime.diagnosis.hgrid`) separates sticky from
 healthy train loops, next to the evidence the diagnosis already has.
 
-    python -m sim_rig.hgrid_study                      # diagnoses the train loops (~1.5 min)
+    python -m sim_rig.hgrid_study                      # simulates and diagnoses (~4 min)
     python -m sim_rig.hgrid_study --rows rows.pkl      # reuse (or write) the diagnosed rows
 
-Reads the train windows (/work/notes/trainwin.pkl, judged only) and loops (trainloops.pkl);
-never the validation split. AUC = P(statistic of a sticky loop > of a healthy one), ties 1/2.
+The train loops the verdict's weights are fitted on (800 mixed + 500 dcs10, seed 0) and their
+quality-step windows (judged only), simulated here; never the validation split.
+AUC = P(statistic of a sticky loop > of a healthy one), ties 1/2.
 """
 
 from __future__ import annotations
@@ -21,8 +22,6 @@ import numpy as np
 
 from plc_runtime.diagnosis.hgrid import hammerstein_test
 
-WINDOWS = Path("/work/notes/trainwin.pkl")
-LOOPS = Path("/work/notes/trainloops.pkl")
 TYPES = ("flow", "pressure", "level", "temperature", "analyser")
 OURS = ("reduction", "lr")
 
@@ -42,8 +41,11 @@ def diagnosed_rows(cache: Path | None) -> dict[str, dict[str, Any]]:
         rows = pickle.loads(cache.read_bytes())
     else:
         from .diagnosis_families import evaluate_loops
+        from .loop_families import generate
 
-        rows = evaluate_loops(pickle.loads(LOOPS.read_bytes()), True)
+        loops = [g for prof, n in (("dcs10", 500), ("mixed", 800))
+                 for g in generate(n, 0, "train", profile=prof)]  # fmt: skip
+        rows = evaluate_loops(loops, True)
         if cache is not None:
             cache.write_bytes(pickle.dumps(rows))
     return {r["name"]: r for r in rows}
@@ -117,7 +119,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=Path, default=None, help="pickle of diagnosed rows (cache)")
     a = ap.parse_args(argv)
-    windows = [w for w in pickle.loads(WINDOWS.read_bytes()) if w["judged"]]
+    from .looptype_fit import train_windows
+
+    windows = [w for w in train_windows() if w["judged"]]
     ours, times = statistics(windows)
     rows = diagnosed_rows(a.rows)
     print(f"{len(windows)} judged train windows")
