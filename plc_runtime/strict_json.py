@@ -20,13 +20,18 @@ from pathlib import Path
 from typing import Any
 
 
+def finite_or_none(x: float) -> float | None:
+    """One number as the policy writes it: a float, or None when it is not finite."""
+    return float(x) if math.isfinite(x) else None
+
+
 def json_safe(obj: Any) -> Any:
     """``obj`` as plain JSON values: every non-finite float (nested in dicts, lists, tuples)
     replaced by None, numpy arrays and scalars by their Python values, dict keys as strings."""
     if hasattr(obj, "tolist") and not isinstance(obj, str | bytes):  # numpy arrays, scalars
         obj = obj.tolist()
     if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
+        return finite_or_none(obj)
     if isinstance(obj, dict):
         return {k if isinstance(k, str) else str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):

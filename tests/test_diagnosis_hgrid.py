@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from plc_runtime.diagnosis.hgrid import MAX_SAMPLES, backlash, hammerstein_test, stick_slip
+from plc_runtime.blocks.stiction import He
+from plc_runtime.diagnosis.hgrid import MAX_SAMPLES, hammerstein_test, stick_slip
 
 
 def first_order_loop(
@@ -64,9 +65,20 @@ def test_the_two_parameter_block_with_no_jump_is_the_dead_band() -> None:
     u = np.array([0.0, 1.0, 2.0, 1.5, 0.5, -1.0, 0.0])
     d = np.array([0.0, 1.0, 2.0])
     x = stick_slip(u, d / 2.0, d / 2.0)
-    np.testing.assert_allclose(x, backlash(u, d))
     np.testing.assert_allclose(x[:, 0], u)
     np.testing.assert_allclose(x[:, 1], [0.0, 0.5, 1.5, 1.5, 1.0, -0.5, -0.5])
+    np.testing.assert_allclose(x[:, 2], [0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0])
+
+
+def test_the_grid_block_is_the_runtimes_he_block() -> None:
+    """The vectorised recursion gives the runtime's He valve's stems, jumps included."""
+    rng = np.random.default_rng(4)
+    u = 50.0 + np.cumsum(rng.standard_normal(600)) * 0.4
+    fs = np.array([0.0, 0.3, 1.0, 2.5, 4.0])
+    fd = np.array([0.0, 0.3, 0.2, 1.0, 0.0])  # dead bands and stick-slip with a jump
+    valves = He(fs.size, fs=fs, fd=fd, saturate_to_bound=False)
+    valves.reset(np.full(fs.size, u[0]))
+    np.testing.assert_allclose(stick_slip(u, fs, fd), valves.run(u).T, rtol=0, atol=1e-12)
 
 
 def test_the_result_is_strict_json_also_when_undefined() -> None:

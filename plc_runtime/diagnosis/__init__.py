@@ -258,7 +258,8 @@ def diagnose(
     if lt_src == "guessed from the data" and integrating:
         lt = "level"  # the identified time constant overrules the correlation guess
     quant = {"quantised", "compressed or quantised"} & set(q.flags)
-    proxy = stem_proxy(pv_w, op_w, dt, integrating, q.pv_step if quant else 0.0)
+    pv_step = q.pv_step if quant else 0.0  # the recorded PV step, when it is quantised
+    proxy = stem_proxy(pv_w, op_w, dt, integrating, pv_step)
     kano_ok = lt in ("flow", "pressure")
     kano = kano_test(
         proxy,
@@ -271,13 +272,9 @@ def diagnose(
     shape = yamashita_test(proxy)
     slopes = slope_test(proxy, sp_w)
     # the level's slope kinks (slips read on the PV itself), integrating loops only
-    kinks = (
-        kink_test(pv_w, op_w, dt, q.pv_step if quant else 0.0, proxy.gain, proxy.lag)
-        if integrating
-        else None
-    )
+    kinks = kink_test(pv_w, op_w, dt, pv_step, proxy.gain, proxy.lag) if integrating else None
     # a dead band in front of a linear model of the process (reads through lags and loads)
-    hgrid = hammerstein_test(pv_w, op_w, dt, integrating, q.pv_step if quant else 0.0)
+    hgrid = hammerstein_test(pv_w, op_w, dt, integrating)
     hr = cf = cf_other = bc = None
     votes: list[Vote] = []
     if osc.oscillating:

@@ -45,7 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from .signals import Array, finite_or_none
+from ..strict_json import finite_or_none
+from .signals import Array
 
 NA = 6  # AR terms
 NB = 4  # input terms
@@ -93,21 +94,6 @@ class HGridResult:
         }
 
 
-def backlash(u: Array, bands: Array) -> Array:
-    """Stem estimates (len(u) x len(bands)): a dead band of width ``bands[j]`` on ``u``, the
-    stem starting at ``u[0]`` (a band of 0 is ``u`` itself)."""
-    h = 0.5 * np.asarray(bands, dtype=np.float64)
-    lo = u[:, None] - h[None, :]
-    hi = u[:, None] + h[None, :]
-    x = np.empty_like(lo)
-    s = np.full(h.size, u[0])
-    for k in range(u.size):
-        np.maximum(s, lo[k], out=s)
-        np.minimum(s, hi[k], out=s)
-        x[k] = s
-    return x
-
-
 def band_grid(op: Array) -> Array:
     """0 and ``N_BANDS`` geometric bands from 0.1 % of the OP's range to the range."""
     span = float(np.ptp(op))
@@ -127,7 +113,10 @@ def stick_slip(u: Array, fs: Array, fd: Array) -> Array:
     """Stem estimates (len(u) x len(fs)) through He, Wang, Pottmann & Qin's (2007) two-parameter
     block: the stem stays until the OP is more than ``fs`` away, then moves to ``fd`` short of
     it; ``fd = fs`` is a dead band of width ``2 fs``, ``fd = 0`` a full slip. In Kano's terms
-    ``S = fs + fd``, ``J = fs - fd``. The stem starts at ``u[0]``."""
+    ``S = fs + fd``, ``J = fs - fd``. The stem starts at ``u[0]``. The recursion of the
+    runtime's block (:func:`plc_runtime.blocks.stiction.he_step`, no seating) vectorised over
+    the candidates: that block runs one valve at a time in Python, 14x slower here, and checks
+    bands of a 0-100 % valve; ``tests/test_diagnosis_hgrid.py`` holds the two equal."""
     fs = np.asarray(fs, dtype=np.float64)
     fd = np.asarray(fd, dtype=np.float64)
     x = np.empty((u.size, fs.size))
@@ -213,18 +202,15 @@ def _fit(y: Array, x: Array) -> _Fit | None:
     return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n)
 
 
-def hammerstein_test(
-    pv: Array, op: Array, dt: float, integrating: bool, pv_step: float = 0.0
-) -> HGridResult:
+def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
     """The Hammerstein grid test on a gap-free automatic window (``dt`` is not needed by the
-    discrete model; kept for the diagnosis' common signature). ``pv_step``: the PV's
-    quantisation step when it is quantised (0 otherwise), read for no decision yet: a guard
-    that declined when the quantiser's variance exceeded a quarter of the linear residual
-    zeroed the evidence of 22 % of the train level loops and cost 12 points of out-of-fold
-    level detection, so it was dropped (docs/diagnosis.md, fifth round: a coarsely quantised,
-    noise-free healthy PV can read as a band). Windows longer than :data:`MAX_SAMPLES` are
-    read over their last ``MAX_SAMPLES``."""
-    del dt, pv_step
+    discrete model; kept for the diagnosis' common signature). The PV's quantisation is not
+    read: a guard that declined when the quantiser's variance exceeded a quarter of the linear
+    residual zeroed the evidence of 22 % of the train level loops and cost 12 points of
+    out-of-fold level detection, so it was dropped (docs/diagnosis.md, fifth round: a coarsely
+    quantised, noise-free healthy PV can read as a band). Windows longer than
+    :data:`MAX_SAMPLES` are read over their last ``MAX_SAMPLES``."""
+    del dt
     pv = np.asarray(pv, dtype=np.float64)[-MAX_SAMPLES:]
     op = np.asarray(op, dtype=np.float64)[-MAX_SAMPLES:]
     kind = "pv difference" if integrating else "pv"

@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from .signals import Array, finite_or_none, pv_noise
+from ..strict_json import finite_or_none
+from .signals import Array, pv_noise
 
 KINK_WINDOW = 30  # samples either side of a kink (20, 30, 40 tried on the train split)
 KINK_SIGMAS = 4.0

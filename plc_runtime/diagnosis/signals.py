@@ -55,11 +55,6 @@ def pv_noise(pv: Array, pv_step: float) -> float:
     return max(noise_std(pv), pv_step / float(np.sqrt(12.0)))
 
 
-def finite_or_none(x: float) -> float | None:
-    """``x`` for a result document: a float, or None when it is not finite (strict JSON)."""
-    return float(x) if np.isfinite(x) else None
-
-
 def lowpass(x: Array, dt: float, cutoff_s: float) -> Array:
     """Zero-phase 2nd-order Butterworth low-pass with the given cut-off *period* (s)."""
     wn = 2.0 * dt / cutoff_s  # normalised to Nyquist

@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from .signals import Array, finite_or_none
+from ..strict_json import finite_or_none
+from .signals import Array
 from .stem import StemProxy
 
 JUMP_SIGMAS = 4.0

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .signals import finite_or_none
+from ..strict_json import finite_or_none
 from .stem import StemProxy
 
 MIN_STUCK_SAMPLES = 3
