@@ -245,8 +245,8 @@ def decide(
     """(verdict, reason) from the index and the methods' decisions (see the module docs).
 
     ``limit_cycle_votes`` (given for an oscillating window of an integrating loop): when more of
-    them say stiction than no stiction, or the reverse, they decide, unless the majority is one
-    test and the index clearly says the opposite (:func:`_one_vote_against_clear_index`; see
+    them say stiction than no stiction, or the reverse, they decide, unless the margin is one
+    vote and the index clearly says the opposite (:func:`_one_vote_against_clear_index`; see
     the module docs)."""
     yes = sorted(k for k, v in decisions.items() if v == "stiction")
     no = sorted(k for k, v in decisions.items() if v == "no stiction")
