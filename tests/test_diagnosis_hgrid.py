@@ -61,6 +61,30 @@ def test_a_sticky_loop_shows_its_band_and_a_healthy_one_none(
     assert r.lr < 3.84
 
 
+@pytest.mark.parametrize("integrating", [False, True], ids=["self-regulating", "integrating"])
+def test_the_band_takes_most_of_what_the_op_explains_only_when_there_is_one(
+    integrating: bool,
+) -> None:
+    """The relative reduction, (SSE_linear - SSE_best) / (SSE_ar - SSE_best + ...), at every
+    rate: a clear share of the OP's part for a 2 % dead band, next to none for a healthy valve
+    (the band search's fit to noise is held down by REL_DOF and by the bands' upper limit)."""
+    sticky = hammerstein_test(*first_order_loop(2.0, integrating), 1.0, integrating)
+    healthy = hammerstein_test(*first_order_loop(0.0, integrating), 1.0, integrating)
+    assert len(sticky.relative) == len(healthy.relative) == 3
+    assert min(sticky.relative) > 0.1
+    assert max(healthy.relative) < 0.05
+    doc = json.loads(json.dumps(sticky.as_dict(), allow_nan=False))
+    assert doc["relative_rates"] == [1, 2, 4]
+
+
+def test_a_window_too_short_for_the_slowest_rate_leaves_it_undefined() -> None:
+    pv, op = first_order_loop(2.0, False, n=200)
+    r = hammerstein_test(pv, op, 1.0, False)
+    assert np.isfinite(r.relative[0]) and np.isfinite(r.relative[1])
+    assert np.isnan(r.relative[2])
+    assert json.loads(json.dumps(r.as_dict(), allow_nan=False))["relative"][2] is None
+
+
 def test_the_two_parameter_block_with_no_jump_is_the_dead_band() -> None:
     u = np.array([0.0, 1.0, 2.0, 1.5, 0.5, -1.0, 0.0])
     d = np.array([0.0, 1.0, 2.0])

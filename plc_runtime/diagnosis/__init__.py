@@ -319,6 +319,7 @@ def diagnose(
         None if kinks is None else kinks.travel_share,
         hgrid.reduction,
         hgrid.lr,
+        () if integrating else hgrid.relative,  # self-regulating loops only (verdict.features)
     )
     cls = loop_class(lt, lt_src)
     index = stiction_index(feats, cls)

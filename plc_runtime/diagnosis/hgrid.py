@@ -29,6 +29,17 @@ formulation**.
   the likelihood ratio for white Gaussian residuals (about chi-squared with 1 degree of
   freedom under a linear loop; the grid search makes it a little larger). The band is the
   one of the rate with the larger reduction, in OP units and as a share of the OP's range.
+* Relative reduction (issue 23's seventh round), at the recorded rate and decimated by 2 and 4
+  (``REL_RATES``): ``(SSE_linear - SSE_best) / (SSE_ar - SSE_best + REL_DOF SSE_ar / n)``,
+  where ``SSE_ar`` is the fit with no input at all (AR terms and offset): the share of what
+  the OP explains beyond the PV's own past that the band adds. The plain reduction divides by
+  the whole one-step error, mostly noise and AR part, so a band that explains most of the
+  input's part still reads small. ``REL_DOF / n`` (the SSE share 20 parameters take from
+  noise) keeps a loop whose OP explains little from reading 1 on a fit to noise, and the
+  bands stop at ``REL_MAX_BAND_SHARE`` of the OP's range (a wider one leaves a stem that moves
+  once or twice: a step in time that fits set-point moves). Each rate is its own feature, so
+  the verdict's fit picks the rate per loop class (a fast flow loop at 10 s reads best at the
+  recorded rate, a lagging analyser decimated).
 
 Equation-error bias: in closed loop the OP carries the PV's noise, so the input delay starts
 at one sample (the OP at k is computed from the PV at k); the AR terms make the load part of
@@ -54,6 +65,11 @@ N_BANDS = 24  # bands on the grid besides 0
 N_DELAYS = 8  # input delays on the grid (at most)
 J_SHARES = (0.0,)  # slip jump J over band S on the grid (0: the dead band alone)
 RATES = (1, 2)  # decimation factors of the fits averaged
+REL_RATES = (1, 2, 4)  # decimation factors of the relative reductions (one feature each)
+REL_DOF = 20.0  # the denominator gains the SSE share of REL_DOF parameters fitted to noise
+# the relative reduction's bands: a band wider than half the OP's recorded range leaves a stem
+# that moves once or twice, a step in time that fits set-point moves and loads, not a band
+REL_MAX_BAND_SHARE = 0.5
 MIN_SAMPLES = 60
 # the test reads the last MAX_SAMPLES of a longer window: the longest windows its weights were
 # fitted on (1440), and lr = n ln(...) grows with n under any model mismatch; it also bounds
@@ -65,6 +81,8 @@ MAX_SAMPLES = 1440
 class HGridResult:
     reduction: float  # mean over RATES of 1 - SSE_best / SSE_linear, in [0, 1]; NaN undefined
     reductions: tuple[float, ...]  # per rate
+    # per REL_RATES: the share of the input-explained error the band adds (NaN: too short)
+    relative: tuple[float, ...]
     lr: float  # n ln(SSE_linear / SSE_best) at the recorded rate
     band: float  # d of the best band (OP units); 0 when no band helps
     band_share: float  # band / the OP's recorded range
@@ -82,6 +100,8 @@ class HGridResult:
         return {
             "reduction": finite_or_none(self.reduction),
             "reductions": [finite_or_none(v) for v in self.reductions],
+            "relative": [finite_or_none(v) for v in self.relative],
+            "relative_rates": list(REL_RATES),
             "lr": finite_or_none(self.lr),
             "band": finite_or_none(self.band),
             "band_share": finite_or_none(self.band_share),
@@ -140,7 +160,7 @@ def decimate(y: Array, x: Array, factor: int, summed: bool) -> tuple[Array, Arra
 
 def _undefined(kind: str) -> HGridResult:
     nan = float("nan")
-    return HGridResult(nan, (), nan, nan, nan, nan, 0, 1, 0, kind)
+    return HGridResult(nan, (), (nan,) * len(REL_RATES), nan, nan, nan, nan, 0, 1, 0, kind)
 
 
 def orthonormal(z: Array) -> Array:
@@ -155,10 +175,11 @@ def orthonormal(z: Array) -> Array:
     return np.asarray(q, dtype=np.float64)
 
 
-def grid_sse(y: Array, x: Array, delays: list[int]) -> Array:
+def grid_sse(y: Array, x: Array, delays: list[int]) -> tuple[Array, float]:
     """SSE (len(delays) x candidates) of ``y(k) = sum a_i y(k-i) + sum b_j x(k-d-j) + c`` by
     least squares, ``x`` one column per candidate stem; ``y`` and ``x`` aligned in time. The AR
-    lags and the offset are common: projected out once; per candidate an NB x NB solve."""
+    lags and the offset are common: projected out once; per candidate an NB x NB solve. Also
+    the SSE of the AR terms and offset alone (no input)."""
     n = y.size
     m = max(NA, max(delays) + NB - 1)
     t = np.arange(m, n)
@@ -174,21 +195,24 @@ def grid_sse(y: Array, x: Array, delays: list[int]) -> Array:
         g += (1e-12 * np.trace(g, axis1=1, axis2=2) + 1e-300)[:, None, None] * np.eye(NB)
         sol = np.linalg.solve(g, h[:, :, None])[:, :, 0]
         out[i] = rr - np.einsum("ka,ka->k", h, sol)
-    return np.maximum(out, 0.0)
+    return np.maximum(out, 0.0), rr
 
 
 @dataclass(frozen=True)
 class _Fit:
     reduction: float
+    relative: float  # (SSE_linear - SSE_best) / (SSE_ar - SSE_best + REL_DOF SSE_ar / n)
     lr: float
     j: int  # best candidate (0: linear)
     delay: int
     n: int
 
 
-def _fit(y: Array, x: Array) -> _Fit | None:
+def _fit(y: Array, x: Array, rel_candidates: int) -> _Fit | None:
+    """The grid's fit at one rate; the relative reduction reads the first ``rel_candidates``
+    columns (the linear one and the bands up to :data:`REL_MAX_BAND_SHARE`)."""
     delays = delay_grid(y.size)
-    sse = grid_sse(y, x, delays)
+    sse, sse_ar = grid_sse(y, x, delays)
     per_band = sse.min(axis=0)
     j = 1 + int(np.argmin(per_band[1:]))
     n = y.size - max(NA, max(delays) + NB - 1)
@@ -198,7 +222,9 @@ def _fit(y: Array, x: Array) -> _Fit | None:
     if best >= lin:
         j, best = 0, lin
     lr = n * float(np.log(lin / max(best, 1e-300 * lin)))
-    return _Fit(1.0 - best / lin, lr, j, delays[int(sse[:, j].argmin())], n)
+    best_rel = min(float(per_band[:rel_candidates].min()), lin)
+    relative = (lin - best_rel) / max(sse_ar - best_rel + REL_DOF * sse_ar / n, 1e-300)
+    return _Fit(1.0 - best / lin, relative, lr, j, delays[int(sse[:, j].argmin())], n)
 
 
 def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
@@ -227,17 +253,24 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
     else:
         y, x = (pv - float(np.mean(pv))) / scale, stems  # centred: the offset column is free
     x = (x - float(np.mean(op))) / float(np.std(op))
-    fits: list[_Fit] = []
-    for rate in RATES:
-        fit = _fit(*decimate(y, x, rate, integrating)) if rate > 1 else _fit(y, x)
-        if fit is None:
-            return _undefined(kind)
-        fits.append(fit)
+    rel_candidates = 1 + int(np.sum(bands[1:] <= REL_MAX_BAND_SHARE * grid[-1]))
+    at: dict[int, _Fit | None] = {}
+    for rate in sorted(set(RATES) | set(REL_RATES)):
+        if rate in RATES or y.size >= MIN_SAMPLES * rate:
+            yr, xr = decimate(y, x, rate, integrating) if rate > 1 else (y, x)
+            at[rate] = _fit(yr, xr, rel_candidates)
+    fits = [f for rate in RATES if (f := at[rate]) is not None]
+    if len(fits) < len(RATES):
+        return _undefined(kind)
+    relative = tuple(
+        f.relative if (f := at.get(rate)) is not None else float("nan") for rate in REL_RATES
+    )
     top = max(range(len(fits)), key=lambda i: fits[i].reduction)
     f = fits[top]
     return HGridResult(
         reduction=float(np.mean([g.reduction for g in fits])),
         reductions=tuple(g.reduction for g in fits),
+        relative=relative,
         lr=fits[0].lr,
         band=float(bands[f.j]),
         band_share=float(bands[f.j] / grid[-1]),

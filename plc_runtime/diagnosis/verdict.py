@@ -4,7 +4,7 @@ Evidence (``features``): the no-limit-cycle methods on every judged window (:mod
 stick-slip episodes, share of OP travel and rate, Kano's stuck ratio, Yamashita's ratio;
 :mod:`.slopes`: Damarla's slope deficit and the jump share; :mod:`.kinks`: the level's slope
 kinks, integrating loops only; :mod:`.hgrid`: the Hammerstein grid's reduction and likelihood
-ratio) and,
+ratio, and its relative reductions at three rates, self-regulating loops only) and,
 on an oscillating window only, the limit-cycle tests (He's curve-fit index, Horch's and
 Choudhury's decisions). A window that does not oscillate contributes ``oscillating = 0``: a
 data fact, weighed like the others, not a "no".
@@ -47,14 +47,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..diagnosis_types import VERDICTS
+from .hgrid import REL_RATES
 
 # per class, the index at or above which the verdict is stiction: the 95th percentile of the
 # out-of-fold index over the class's healthy train loops (5 folds: an in-sample percentile is
 # optimistic); no stiction at or below 0.2 less
 STICTION_AT: dict[str, float] = {
-    "fast": 0.644,
+    "fast": 0.628,
     "integrating": 0.614,
-    "lagging": 0.718,
+    "lagging": 0.726,
 }
 NO_STICTION_GAP = 0.2
 # a margin of one limit-cycle vote does not overrule an index whose log-odds are this far beyond
@@ -62,60 +63,70 @@ NO_STICTION_GAP = 0.2
 CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
-            "kink_consistency", "kink_share", "hgrid", "hgrid_lr")  # fmt: skip
+            "kink_consistency", "kink_share", "hgrid", "hgrid_lr", "hgrid_rel1", "hgrid_rel2",
+            "hgrid_rel4")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
     "fast": {
-        "bias": -2.562,
-        "episode_share": -3.748,
-        "episode_rate": 0.661,
-        "kano_rho": -1.578,
-        "yamashita_rho": 1.201,
-        "oscillating": -2.116,
-        "curve_fit": 7.297,
-        "horch": 0.598,
-        "bicoherence": -0.219,
-        "slope_deficit": -0.995,
-        "jump_share": 5.274,
+        "bias": -2.306,
+        "episode_share": -3.18,
+        "episode_rate": 0.515,
+        "kano_rho": -1.671,
+        "yamashita_rho": 0.972,
+        "oscillating": -2.037,
+        "curve_fit": 6.964,
+        "horch": 0.504,
+        "bicoherence": -0.217,
+        "slope_deficit": -0.787,
+        "jump_share": 5.201,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
-        "hgrid": 0.424,
-        "hgrid_lr": 0.456,
+        "hgrid": 0.485,
+        "hgrid_lr": 0.065,
+        "hgrid_rel1": 8.218,
+        "hgrid_rel2": -0.791,
+        "hgrid_rel4": 0.099,
     },
     "integrating": {
-        "bias": -1.832,
-        "episode_share": 2.231,
-        "episode_rate": -0.358,
-        "kano_rho": 7.39,
-        "yamashita_rho": 0.944,
-        "oscillating": -0.107,
-        "curve_fit": 0.317,
+        "bias": -1.831,
+        "episode_share": 2.243,
+        "episode_rate": -0.359,
+        "kano_rho": 7.393,
+        "yamashita_rho": 0.943,
+        "oscillating": -0.106,
+        "curve_fit": 0.314,
         "horch": 0.0,
         "bicoherence": -0.76,
         "slope_deficit": -1.054,
-        "jump_share": -0.921,
-        "kink_consistency": 0.997,
-        "kink_share": 3.42,
+        "jump_share": -0.922,
+        "kink_consistency": 0.998,
+        "kink_share": 3.418,
         "hgrid": 0.999,
         "hgrid_lr": 0.09,
+        "hgrid_rel1": 0.0,
+        "hgrid_rel2": 0.0,
+        "hgrid_rel4": 0.0,
     },
     "lagging": {
-        "bias": -2.608,
-        "episode_share": -4.283,
-        "episode_rate": -0.581,
-        "kano_rho": 7.328,
-        "yamashita_rho": 1.496,
-        "oscillating": -1.603,
-        "curve_fit": 2.744,
-        "horch": 1.355,
-        "bicoherence": -0.926,
-        "slope_deficit": -0.87,
-        "jump_share": 1.288,
+        "bias": -2.096,
+        "episode_share": -4.842,
+        "episode_rate": -0.351,
+        "kano_rho": 6.998,
+        "yamashita_rho": 1.145,
+        "oscillating": -1.661,
+        "curve_fit": 2.699,
+        "horch": 1.145,
+        "bicoherence": -0.768,
+        "slope_deficit": -0.974,
+        "jump_share": 0.908,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
-        "hgrid": 1.373,
-        "hgrid_lr": 0.011,
+        "hgrid": 0.387,
+        "hgrid_lr": 0.062,
+        "hgrid_rel1": 0.774,
+        "hgrid_rel2": 5.668,
+        "hgrid_rel4": 5.195,
     },
 }
 # per-method decision thresholds (stiction at or above HI, no stiction at or below LO), printed
@@ -168,13 +179,18 @@ def features(
     kink_share: float | None = None,
     hgrid_reduction: float | None = None,
     hgrid_lr: float | None = None,
+    hgrid_relative: tuple[float, ...] = (),
 ) -> dict[str, float]:
     """The evidence as finite numbers (undefined evidence counts 0; the slope ratio enters as
     its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence; the slope
     kinks of :mod:`.kinks` are read on integrating loops only, 0 elsewhere; the Hammerstein
     grid's residual reduction enters as ``log10(0.001 + reduction) + 3`` (0 for none, about 1
     at 1 %, 2 at 10 %: the reductions of sticky loops span decades) and its likelihood ratio
-    as ``log(1 + lr)``)."""
+    as ``log(1 + lr)``; its relative reductions at the recorded rate and decimated by 2 and 4
+    enter as they are, ``hgrid_rel1``, ``hgrid_rel2``, ``hgrid_rel4``, on self-regulating
+    loops only: on the level loops of the train families they separated no better than the
+    plain reduction (out-of-fold AUC 0.71 against 0.70) and their fit moved the class's
+    threshold, dcs10 level detection 43 -> 33 %; an empty ``hgrid_relative`` counts 0)."""
 
     def fin(x: float | None) -> float:
         return float(x) if x is not None and math.isfinite(x) else 0.0
@@ -199,6 +215,9 @@ def features(
         "kink_share": fin(kink_share),
         "hgrid": math.log10(1e-3 + max(fin(hgrid_reduction), 0.0)) + 3.0,
         "hgrid_lr": math.log1p(max(fin(hgrid_lr), 0.0)),
+    } | {
+        f"hgrid_rel{rate}": max(fin(v), 0.0)
+        for rate, v in zip(REL_RATES, hgrid_relative or (None,) * len(REL_RATES), strict=True)
     }
 
 
