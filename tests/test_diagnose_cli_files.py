@@ -161,3 +161,20 @@ def test_long_table_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFi
     assert "2 loops (0 done before): 2 with stiction" in capsys.readouterr().out
     lines = (out / "results.jsonl").read_text().splitlines()
     assert sorted(json.loads(x)["loop"] for x in lines) == ["FIC1", "LIC2"]
+
+
+def test_a_runtime_recording_is_read_on_its_valve_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The runtime's recording (its column names, no --op): the OP read is command_pct, what the
+    valve got; op_pct, the PI output before the compensator, is not the valve's input."""
+    d = simulate(np.random.default_rng(7), LoopCase("x", "sticky", 6, 2, 40, 10, 0.1), 720, 10.0)
+    p = tmp_path / "run.csv"
+    with open(p, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "sp_cm", "pv_cm", "op_pct", "command_pct"])
+        for k, (s, pv, o) in enumerate(zip(d["sp"], d["pv"], d["op"], strict=True)):
+            w.writerow([f"{k * 10.0:.1f}", f"{s:.3f}", f"{pv:.3f}", "50.000", f"{o:.3f}"])
+    assert plc_main(["diagnose", "--recording", str(p), "--no-quantify", "--loop-type", "flow",
+                     "--json"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["verdict"] == "stiction"

@@ -130,3 +130,21 @@ async def test_healthy_valve_is_not_called_stiction_and_nothing_is_applied() -> 
         result = await autocompensate(c, request, None, FAST)
     assert result["outcome"] == "not_applied"
     assert c.compensator_spec.name == "none"
+
+
+async def test_the_diagnosis_window_holds_the_valve_command_not_the_pi_output() -> None:
+    """With a compensator on, the valve (and the stiction a diagnosis quantifies) receives the
+    PI output plus the compensator's part: the history the live diagnosis reads keeps that
+    command, as the runtime's recording does in command_pct (the CLI's default OP column)."""
+    samples: list[Any] = []
+    async with rig_and_controller(
+        "lockstep",
+        on_scan=samples.append,
+        compensator=BlockSpec(name="dither", params={"amplitude": 1.0, "frequency_hz": 0.2}),
+    ) as (_, c, _io):
+        await c.run(40)
+    window = c.history.ordered()[:, -40:]
+    command = [s.command_pct for s in samples[-40:]]
+    pi_output = [s.op_pct for s in samples[-40:]]
+    assert window[2].tolist() == pytest.approx(command)
+    assert max(abs(a - b) for a, b in zip(command, pi_output, strict=True)) > 0.5  # dither on

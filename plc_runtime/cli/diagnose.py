@@ -18,7 +18,9 @@ from typing import Any
 
 from plc_runtime.screening.modes import DEFAULT_AUTO_VALUES
 
-RECORDING_COLUMNS = {"time": "time_s", "sp": "sp_cm", "pv": "pv_cm", "op": "op_pct"}
+# the runtime's recording: the OP is the valve command (the PI output after the compensator: what
+# the valve, and the stiction injected into it, receives; equal to op_pct with no compensator)
+RECORDING_COLUMNS = {"time": "time_s", "sp": "sp_cm", "pv": "pv_cm", "op": "command_pct"}
 BIG_FILE = 10_000_000  # bytes: say that a long read has started
 LOOP_TYPES = ("flow", "level", "pressure", "temperature", "analyser", "auto")
 
@@ -45,7 +47,11 @@ def add_diagnose_parser(sub: argparse._SubParsersAction) -> None:  # type: ignor
     p.add_argument("--time", default=None, help="time column, s or ISO text (default time_s)")
     p.add_argument("--sp", default=None, help="set-point column (default sp_cm)")
     p.add_argument("--pv", default=None, help="process variable column (default pv_cm)")
-    p.add_argument("--op", default=None, help="controller output column in %% (default op_pct)")
+    p.add_argument(
+        "--op",
+        default=None,
+        help="controller output column in %% (default command_pct: the valve command)",
+    )
     p.add_argument("--dt", type=float, default=None, help="sample time in s (instead of --time)")
     p.add_argument(
         "--mode",

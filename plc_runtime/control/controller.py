@@ -451,7 +451,9 @@ class Controller:
         )
         if reading.good:
             self.kpi_buffer.add(self.setpoint - pv, float(chain.command[0]), output)
-        self.history.add(self.setpoint, pv, float(chain.op[0]))
+        # the valve command, not the PI output: with a compensator on, the valve (and the
+        # stiction a diagnosis quantifies) sees the PI output plus the compensator's part
+        self.history.add(self.setpoint, pv, float(chain.command[0]))
         if self.recorder is not None:
             self.recorder.record(
                 scan_row(

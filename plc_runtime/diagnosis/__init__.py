@@ -320,6 +320,7 @@ def diagnose(
         hgrid.reduction,
         hgrid.lr,
         () if integrating else hgrid.relative,  # self-regulating loops only (verdict.features)
+        () if integrating else hgrid.linear_share,
     )
     cls = loop_class(lt, lt_src)
     index = stiction_index(feats, cls)

@@ -40,6 +40,9 @@ formulation**.
   once or twice: a step in time that fits set-point moves). Each rate is its own feature, so
   the verdict's fit picks the rate per loop class (a fast flow loop at 10 s reads best at the
   recorded rate, a lagging analyser decimated).
+* Linear share, at the same rates: ``1 - SSE_linear / SSE_ar``, what the linear OP model
+  explains of the AR residual; a sticky valve's OP explains less (the verdict reads the mean
+  over the rates).
 
 Equation-error bias: in closed loop the OP carries the PV's noise, so the input delay starts
 at one sample (the OP at k is computed from the PV at k); the AR terms make the load part of
@@ -83,6 +86,8 @@ class HGridResult:
     reductions: tuple[float, ...]  # per rate
     # per REL_RATES: the share of the input-explained error the band adds (NaN: too short)
     relative: tuple[float, ...]
+    # per REL_RATES: 1 - SSE_linear / SSE_ar, the share of the AR residual the linear OP explains
+    linear_share: tuple[float, ...]
     lr: float  # n ln(SSE_linear / SSE_best) at the recorded rate
     band: float  # d of the best band (OP units); 0 when no band helps
     band_share: float  # band / the OP's recorded range
@@ -101,6 +106,7 @@ class HGridResult:
             "reduction": finite_or_none(self.reduction),
             "reductions": [finite_or_none(v) for v in self.reductions],
             "relative": [finite_or_none(v) for v in self.relative],
+            "linear_share": [finite_or_none(v) for v in self.linear_share],
             "relative_rates": list(REL_RATES),
             "lr": finite_or_none(self.lr),
             "band": finite_or_none(self.band),
@@ -160,7 +166,8 @@ def decimate(y: Array, x: Array, factor: int, summed: bool) -> tuple[Array, Arra
 
 def _undefined(kind: str) -> HGridResult:
     nan = float("nan")
-    return HGridResult(nan, (), (nan,) * len(REL_RATES), nan, nan, nan, nan, 0, 1, 0, kind)
+    per_rate = (nan,) * len(REL_RATES)
+    return HGridResult(nan, (), per_rate, per_rate, nan, nan, nan, nan, 0, 1, 0, kind)
 
 
 def orthonormal(z: Array) -> Array:
@@ -202,6 +209,7 @@ def grid_sse(y: Array, x: Array, delays: list[int]) -> tuple[Array, float]:
 class _Fit:
     reduction: float
     relative: float  # (SSE_linear - SSE_best) / (SSE_ar - SSE_best + REL_DOF SSE_ar / n)
+    linear_share: float  # 1 - SSE_linear / SSE_ar
     lr: float
     j: int  # best candidate (0: linear)
     delay: int
@@ -224,7 +232,9 @@ def _fit(y: Array, x: Array, rel_candidates: int) -> _Fit | None:
     lr = n * float(np.log(lin / max(best, 1e-300 * lin)))
     best_rel = min(float(per_band[:rel_candidates].min()), lin)
     relative = (lin - best_rel) / max(sse_ar - best_rel + REL_DOF * sse_ar / n, 1e-300)
-    return _Fit(1.0 - best / lin, relative, lr, j, delays[int(sse[:, j].argmin())], n)
+    linear_share = 1.0 - lin / sse_ar if sse_ar > 0.0 else float("nan")
+    delay = delays[int(sse[:, j].argmin())]
+    return _Fit(1.0 - best / lin, relative, linear_share, lr, j, delay, n)
 
 
 def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGridResult:
@@ -265,12 +275,16 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
     relative = tuple(
         f.relative if (f := at.get(rate)) is not None else float("nan") for rate in REL_RATES
     )
+    linear_share = tuple(
+        f.linear_share if (f := at.get(rate)) is not None else float("nan") for rate in REL_RATES
+    )
     top = max(range(len(fits)), key=lambda i: fits[i].reduction)
     f = fits[top]
     return HGridResult(
         reduction=float(np.mean([g.reduction for g in fits])),
         reductions=tuple(g.reduction for g in fits),
         relative=relative,
+        linear_share=linear_share,
         lr=fits[0].lr,
         band=float(bands[f.j]),
         band_share=float(bands[f.j] / grid[-1]),

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import Diagnosis
+from .hgrid import REL_RATES
 from .signals import Array
 
 if TYPE_CHECKING:
@@ -50,6 +51,17 @@ def text_report(d: Diagnosis) -> str:
             f"{hg.band:.2f} ({100 * hg.band_share:.0f} % of the OP range) cuts the linear model's "
             f"residual by {100 * hg.reduction:.1f} % (likelihood ratio {hg.lr:.1f})"
         )
+        per_rate = [
+            f"{100 * rel:.0f} / {100 * lin:.0f} % at {'the recorded rate' if r == 1 else f'1/{r}'}"
+            for r, rel, lin in zip(REL_RATES, hg.relative, hg.linear_share, strict=True)
+            if np.isfinite(rel) and np.isfinite(lin)
+        ]
+        if per_rate:
+            weighed = "not weighed: integrating" if d.process == "integrating" else "weighed"
+            lines.append(
+                "    of what the OP explains beyond the PV's own past, the band takes / the "
+                f"linear model explains: {', '.join(per_rate)} ({weighed})"
+            )
     lines += [
         f"oscillation (control error, Thornhill 2003): {o.reason}; period {o.period_s:.1f} s, "
         f"amplitude {o.amplitude:.3g}, regularity r = {o.regularity:.2f} (> 1), "

@@ -4,7 +4,8 @@ Evidence (``features``): the no-limit-cycle methods on every judged window (:mod
 stick-slip episodes, share of OP travel and rate, Kano's stuck ratio, Yamashita's ratio;
 :mod:`.slopes`: Damarla's slope deficit and the jump share; :mod:`.kinks`: the level's slope
 kinks, integrating loops only; :mod:`.hgrid`: the Hammerstein grid's reduction and likelihood
-ratio, and its relative reductions at three rates, self-regulating loops only) and,
+ratio, and its relative reductions at three rates and its linear share, self-regulating loops
+only) and,
 on an oscillating window only, the limit-cycle tests (He's curve-fit index, Horch's and
 Choudhury's decisions). A window that does not oscillate contributes ``oscillating = 0``: a
 data fact, weighed like the others, not a "no".
@@ -53,9 +54,9 @@ from .hgrid import REL_RATES
 # out-of-fold index over the class's healthy train loops (5 folds: an in-sample percentile is
 # optimistic); no stiction at or below 0.2 less
 STICTION_AT: dict[str, float] = {
-    "fast": 0.628,
+    "fast": 0.627,
     "integrating": 0.614,
-    "lagging": 0.726,
+    "lagging": 0.704,
 }
 NO_STICTION_GAP = 0.2
 # a margin of one limit-cycle vote does not overrule an index whose log-odds are this far beyond
@@ -64,29 +65,30 @@ CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
             "kink_consistency", "kink_share", "hgrid", "hgrid_lr", "hgrid_rel1", "hgrid_rel2",
-            "hgrid_rel4")  # fmt: skip
+            "hgrid_rel4", "hgrid_linear")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
     "fast": {
-        "bias": -2.306,
-        "episode_share": -3.18,
-        "episode_rate": 0.515,
-        "kano_rho": -1.671,
-        "yamashita_rho": 0.972,
-        "oscillating": -2.037,
-        "curve_fit": 6.964,
-        "horch": 0.504,
-        "bicoherence": -0.217,
-        "slope_deficit": -0.787,
-        "jump_share": 5.201,
+        "bias": -2.109,
+        "episode_share": -3.112,
+        "episode_rate": 0.529,
+        "kano_rho": -1.688,
+        "yamashita_rho": 0.876,
+        "oscillating": -2.017,
+        "curve_fit": 6.876,
+        "horch": 0.459,
+        "bicoherence": -0.204,
+        "slope_deficit": -0.792,
+        "jump_share": 5.155,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
-        "hgrid": 0.485,
-        "hgrid_lr": 0.065,
-        "hgrid_rel1": 8.218,
-        "hgrid_rel2": -0.791,
-        "hgrid_rel4": 0.099,
+        "hgrid": 0.619,
+        "hgrid_lr": 0.101,
+        "hgrid_rel1": 7.665,
+        "hgrid_rel2": -1.27,
+        "hgrid_rel4": 0.045,
+        "hgrid_linear": -1.593,
     },
     "integrating": {
         "bias": -1.831,
@@ -107,26 +109,28 @@ WEIGHTS: dict[str, dict[str, float]] = {
         "hgrid_rel1": 0.0,
         "hgrid_rel2": 0.0,
         "hgrid_rel4": 0.0,
+        "hgrid_linear": 0.0,
     },
     "lagging": {
-        "bias": -2.096,
-        "episode_share": -4.842,
-        "episode_rate": -0.351,
-        "kano_rho": 6.998,
-        "yamashita_rho": 1.145,
-        "oscillating": -1.661,
-        "curve_fit": 2.699,
-        "horch": 1.145,
-        "bicoherence": -0.768,
-        "slope_deficit": -0.974,
-        "jump_share": 0.908,
+        "bias": -0.523,
+        "episode_share": -5.031,
+        "episode_rate": -0.306,
+        "kano_rho": 7.435,
+        "yamashita_rho": 0.441,
+        "oscillating": -1.696,
+        "curve_fit": 3.053,
+        "horch": 1.043,
+        "bicoherence": -0.722,
+        "slope_deficit": -1.27,
+        "jump_share": 1.207,
         "kink_consistency": 0.0,
         "kink_share": 0.0,
-        "hgrid": 0.387,
-        "hgrid_lr": 0.062,
-        "hgrid_rel1": 0.774,
-        "hgrid_rel2": 5.668,
-        "hgrid_rel4": 5.195,
+        "hgrid": 1.008,
+        "hgrid_lr": 0.137,
+        "hgrid_rel1": -1.357,
+        "hgrid_rel2": 3.076,
+        "hgrid_rel4": 3.908,
+        "hgrid_linear": -6.794,
     },
 }
 # per-method decision thresholds (stiction at or above HI, no stiction at or below LO), printed
@@ -180,6 +184,7 @@ def features(
     hgrid_reduction: float | None = None,
     hgrid_lr: float | None = None,
     hgrid_relative: tuple[float, ...] = (),
+    hgrid_linear_share: tuple[float, ...] = (),
 ) -> dict[str, float]:
     """The evidence as finite numbers (undefined evidence counts 0; the slope ratio enters as
     its deficit ``1 - clip(ratio, 0, 1)``, so an undefined ratio is not evidence; the slope
@@ -190,12 +195,15 @@ def features(
     enter as they are, ``hgrid_rel1``, ``hgrid_rel2``, ``hgrid_rel4``, on self-regulating
     loops only: on the level loops of the train families they separated no better than the
     plain reduction (out-of-fold AUC 0.71 against 0.70) and their fit moved the class's
-    threshold, dcs10 level detection 43 -> 33 %; an empty ``hgrid_relative`` counts 0)."""
+    threshold, dcs10 level detection 43 -> 33 %; an empty ``hgrid_relative`` counts 0); and,
+    self-regulating loops too, ``hgrid_linear``, the mean over those rates of the share of the
+    AR residual the linear OP model explains (a sticky valve's OP explains less of the PV than a
+    healthy one's; one mean rather than three rates: as good out of fold, and one weight)."""
 
     def fin(x: float | None) -> float:
         return float(x) if x is not None and math.isfinite(x) else 0.0
 
-    return {
+    feats = {
         "episode_share": fin(episode_share),
         "episode_rate": math.log1p(fin(episode_rate_per_h)),
         "kano_rho": fin(kano_rho),
@@ -215,10 +223,18 @@ def features(
         "kink_share": fin(kink_share),
         "hgrid": math.log10(1e-3 + max(fin(hgrid_reduction), 0.0)) + 3.0,
         "hgrid_lr": math.log1p(max(fin(hgrid_lr), 0.0)),
-    } | {
-        f"hgrid_rel{rate}": max(fin(v), 0.0)
-        for rate, v in zip(REL_RATES, hgrid_relative or (None,) * len(REL_RATES), strict=True)
     }
+    relative = hgrid_relative or (None,) * len(REL_RATES)
+    for rate, v in zip(REL_RATES, relative, strict=True):
+        feats[f"hgrid_rel{rate}"] = max(fin(v), 0.0)
+    feats["hgrid_linear"] = _mean_share(hgrid_linear_share)
+    return feats
+
+
+def _mean_share(shares: tuple[float, ...]) -> float:
+    """The mean of the defined shares, clipped to [0, 1]; 0 when none is defined."""
+    ok = [v for v in shares if math.isfinite(v)]
+    return min(max(sum(ok) / len(ok), 0.0), 1.0) if ok else 0.0
 
 
 def stiction_index(feats: dict[str, float], loop_class: str) -> float:

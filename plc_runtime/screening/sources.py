@@ -44,7 +44,7 @@ class Columns:
     time: str | None = "time_s"
     sp: str = "sp_cm"
     pv: str = "pv_cm"
-    op: str = "op_pct"
+    op: str = "command_pct"  # the runtime's valve command (docs/diagnosis.md)
     mode: str | None = None
 
 

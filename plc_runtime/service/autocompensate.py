@@ -8,7 +8,8 @@ publishes the returned dict. (This async procedure lived in ``plc_runtime/diagno
 until the diagnosis package was made pure again, issue 25; the diagnosis itself runs in
 :func:`plc_runtime.service.diagnosis_worker.diagnose_window`, so this module imports nothing heavy.)
 
-* **Data.** The controller keeps every scan's SP, PV and PI output (OP) in ``Controller.history``
+* **Data.** The controller keeps every scan's SP, PV and valve command (the OP the valve gets:
+  the PI output after the compensator) in ``Controller.history``
   (a ring of ``RuntimeConfig.history_scans`` scans). :func:`diagnose_live` copies the last
   ``window_scans`` on the event loop (microseconds) and runs :func:`plc_runtime.diagnosis.diagnose`
   (imported there, never on the event loop) in a worker thread (``asyncio.to_thread``) or,
