@@ -36,7 +36,9 @@ from . import filters
 from .signals import Array, detrend, lowpass, noise_std, pv_noise
 
 MEDIAN_SAMPLES = 5
-SLOPE_WINDOW = 21  # samples of the level's local slope (integrating loops)
+# samples of the level's local slope (integrating loops); 11 and 41 did worse on the train
+# split (out of fold, dcs10 level 29 and 27 % detected against 43 %; docs/diagnosis.md)
+SLOPE_WINDOW = 21
 MEDIAN_NOISE = 0.536  # std of a 5-sample running median of unit white Gaussian noise (measured)
 
 
