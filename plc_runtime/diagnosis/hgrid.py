@@ -157,7 +157,7 @@ def stick_slip(u: Array, fs: Array, fd: Array) -> Array:
 
 def decimate(y: Array, x: Array, factor: int, summed: bool) -> tuple[Array, Array]:
     """Every ``factor``-th sample of ``y`` (the sum over the block when ``y`` is a difference)
-    and the block means of the stems."""
+    and the block means of the stems (``factor`` 1: the samples themselves)."""
     m = (y.size // factor) * factor
     yb = y[:m].reshape(-1, factor)
     yd = yb.sum(axis=1) if summed else yb[:, -1]
@@ -267,17 +267,14 @@ def hammerstein_test(pv: Array, op: Array, dt: float, integrating: bool) -> HGri
     at: dict[int, _Fit | None] = {}
     for rate in sorted(set(RATES) | set(REL_RATES)):
         if rate in RATES or y.size >= MIN_SAMPLES * rate:
-            yr, xr = decimate(y, x, rate, integrating) if rate > 1 else (y, x)
-            at[rate] = _fit(yr, xr, rel_candidates)
+            at[rate] = _fit(*decimate(y, x, rate, integrating), rel_candidates)
     fits = [f for rate in RATES if (f := at[rate]) is not None]
     if len(fits) < len(RATES):
         return _undefined(kind)
-    relative = tuple(
-        f.relative if (f := at.get(rate)) is not None else float("nan") for rate in REL_RATES
-    )
-    linear_share = tuple(
-        f.linear_share if (f := at.get(rate)) is not None else float("nan") for rate in REL_RATES
-    )
+    per_rate = [at.get(rate) for rate in REL_RATES]  # None: too short at that rate
+    nan = float("nan")
+    relative = tuple(nan if g is None else g.relative for g in per_rate)
+    linear_share = tuple(nan if g is None else g.linear_share for g in per_rate)
     top = max(range(len(fits)), key=lambda i: fits[i].reduction)
     f = fits[top]
     return HGridResult(

@@ -64,8 +64,8 @@ NO_STICTION_GAP = 0.2
 CLEAR_INDEX_LOGIT = 2.0
 FEATURES = ("episode_share", "episode_rate", "kano_rho", "yamashita_rho", "oscillating",
             "curve_fit", "horch", "bicoherence", "slope_deficit", "jump_share",
-            "kink_consistency", "kink_share", "hgrid", "hgrid_lr", "hgrid_rel1", "hgrid_rel2",
-            "hgrid_rel4", "hgrid_linear")  # fmt: skip
+            "kink_consistency", "kink_share", "hgrid", "hgrid_lr",
+            *(f"hgrid_rel{rate}" for rate in REL_RATES), "hgrid_linear")  # fmt: skip
 
 # fitted by: python -m sim_rig.diagnosis_families --fit train.json (docs/diagnosis.md)
 WEIGHTS: dict[str, dict[str, float]] = {
